@@ -1,0 +1,48 @@
+"""The ``bunraku`` command. Each subcommand lives in the module of the package that owns
+it (``bunraku/<pkg>/commands.py`` with a ``register(subparsers)`` function)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from bunraku import __version__
+from bunraku.errors import UserError
+from bunraku.rig.bundle import BundleError
+from bunraku.rig.pose import UnknownParameterError
+
+COMMAND_MODULES = [
+    "bunraku.rig.commands",
+    "bunraku.render.commands",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bunraku",
+        description="Turn a character illustration or layered PSD into a drivable Live2D rig.",
+    )
+    parser.add_argument("--version", action="version", version=f"bunraku {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (UserError, BundleError, UnknownParameterError) as e:
+        msg = str(e) if not isinstance(e, KeyError) else e.__str__()
+        print(f"bunraku: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("bunraku: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

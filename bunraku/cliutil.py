@@ -1,0 +1,42 @@
+"""Small helpers shared by subcommands: parsing ``--set P=V`` and loading bundles."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bunraku.errors import UserError
+from bunraku.rig import Rig, load
+
+
+def parse_set(items: list[str] | None) -> dict[str, float]:
+    """``["ParamAngleX=30", ...]`` -> {"ParamAngleX": 30.0}."""
+    out: dict[str, float] = {}
+    for item in items or []:
+        pid, sep, val = item.partition("=")
+        if not sep or not pid:
+            raise UserError(f"--set {item!r}: expected PARAM=VALUE, e.g. ParamAngleX=30")
+        try:
+            out[pid.strip()] = float(val)
+        except ValueError:
+            raise UserError(f"--set {item!r}: {val!r} is not a number") from None
+    return out
+
+
+def add_set_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--set", action="append", metavar="PARAM=VALUE", default=[],
+        help="set a parameter (repeatable), e.g. --set ParamAngleX=30",
+    )
+
+
+def load_bundle(path: str | Path) -> Rig:
+    return load(path)
+
+
+def check_output(path: str | Path, force: bool) -> Path:
+    """Refuse to overwrite an existing output unless --force."""
+    p = Path(path)
+    if p.exists() and not force:
+        raise UserError(f"{p}: already exists (pass --force to replace it)")
+    return p

@@ -1,0 +1,181 @@
+"""The offline renderer: moderngl on a headless EGL context (Mesa llvmpipe on a CPU).
+
+Each layer is a textured triangle mesh; textures are premultiplied 8-bit with our own mip
+chain (``textures.mip_chain``, the same one the NumPy reference samples), minified
+trilinearly, drawn back to front with "over" (ONE, ONE_MINUS_SRC_ALPHA) into an 8-bit
+framebuffer at 2x the output size (as the WebGL viewer does), then box-filtered down on
+the GPU into a float target (paper App. "Rendering").
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from importlib import resources
+
+import moderngl
+import numpy as np
+
+from bunraku.errors import UserError
+from bunraku.render.textures import composite_background, mip_chain, premultiply, quantize8, to_straight_uint8
+from bunraku.rig.model import Rig
+from bunraku.rig.pose import Poser
+
+SUPERSAMPLE = 2
+MAX_SIDE = 8192
+
+
+def shader_source(name: str) -> str:
+    """A shared GLSL body (``layer.vert`` / ``layer.frag``) without its #version line."""
+    return resources.files("bunraku.render").joinpath("glsl", name).read_text()
+
+
+@lru_cache(maxsize=1)
+def _context() -> moderngl.Context:
+    try:
+        return moderngl.create_context(standalone=True, backend="egl", require=330)
+    except Exception as e:  # no EGL / no Mesa: a setup problem, not a bug
+        raise UserError(
+            f"offline renderer: cannot create a headless EGL OpenGL 3.3 context ({e}); "
+            "install Mesa's EGL (make bootstrap does: libegl1 libegl-mesa0 libgl1-mesa-dri)"
+        ) from None
+
+
+_RESOLVE_VS = """#version 330
+out vec2 v_px;
+void main() {
+    vec2 p = vec2(float((gl_VertexID & 1) * 4 - 1), float((gl_VertexID & 2) * 2 - 1));
+    gl_Position = vec4(p, 0.0, 1.0);
+}
+"""
+
+# the supersampling resolve: exact 2x2 box average of the supersampled framebuffer
+_RESOLVE_FS = """#version 330
+uniform sampler2D u_src;
+out vec4 o_color;
+void main() {
+    ivec2 p = ivec2(gl_FragCoord.xy) * 2;
+    o_color = 0.25 * (texelFetch(u_src, p, 0) + texelFetch(u_src, p + ivec2(1, 0), 0)
+                      + texelFetch(u_src, p + ivec2(0, 1), 0) + texelFetch(u_src, p + ivec2(1, 1), 0));
+}
+"""
+
+
+@lru_cache(maxsize=1)
+def _resolve_program() -> moderngl.Program:
+    return _context().program(vertex_shader=_RESOLVE_VS, fragment_shader=_RESOLVE_FS)
+
+
+@lru_cache(maxsize=1)
+def _program() -> moderngl.Program:
+    ctx = _context()
+    return ctx.program(
+        vertex_shader="#version 330\n" + shader_source("layer.vert"),
+        fragment_shader="#version 330\n" + shader_source("layer.frag"),
+    )
+
+
+def output_size(rig: Rig, size: int | None) -> tuple[int, int]:
+    """(width, height) in pixels of a render whose longest side is ``size`` (canvas if None)."""
+    w, h = rig.canvas.width, rig.canvas.height
+    if size is None:
+        return w, h
+    if size < 1 or size > MAX_SIDE:
+        raise UserError(f"--size {size}: must be between 1 and {MAX_SIDE}")
+    s = size / max(w, h)
+    return max(1, round(w * s)), max(1, round(h * s))
+
+
+class Renderer:
+    """A rig prepared for drawing many frames (textures and index buffers uploaded once)."""
+
+    def __init__(self, rig: Rig, size: int | None = None):
+        self.rig = rig
+        self.poser = Poser(rig)
+        self.width, self.height = output_size(rig, size)
+        ctx = _context()
+        prog = _program()
+        self._fw, self._fh = self.width * SUPERSAMPLE, self.height * SUPERSAMPLE
+        with ctx:
+            self._ss_tex = ctx.texture((self._fw, self._fh), 4, dtype="f1")
+            self._ss_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._fbo = ctx.framebuffer(color_attachments=[self._ss_tex])
+            self._out = ctx.framebuffer(color_attachments=[ctx.renderbuffer((self.width, self.height), 4, dtype="f4")])
+            self._resolve_vao = ctx.vertex_array(_resolve_program(), [])
+            self._layers = []
+            for layer in rig.layers:
+                m = layer.mesh
+                if m.triangle_count == 0:
+                    self._layers.append(None)
+                    continue
+                levels = mip_chain(premultiply(layer.texture))
+                tex = ctx.texture((levels[0].shape[1], levels[0].shape[0]), 4, dtype="f1")
+                tex.build_mipmaps()  # allocates every level; we then write our own chain
+                for i, lv in enumerate(levels):
+                    tex.write(quantize8(lv).tobytes(), level=i)
+                tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+                tex.repeat_x = tex.repeat_y = False
+                pos = ctx.buffer(reserve=m.vertex_count * 8)
+                uv = ctx.buffer(m.uvs.astype("f4").tobytes())
+                ibo = ctx.buffer(m.triangles.astype("u4").tobytes())
+                vao = ctx.vertex_array(prog, [(pos, "2f", "a_pos"), (uv, "2f", "a_uv")], ibo, index_element_size=4)
+                self._layers.append((tex, pos, vao))
+
+    def render_premultiplied(self, values: dict[str, float] | None = None) -> np.ndarray:
+        """(H, W, 4) float32 premultiplied RGBA in [0, 1]."""
+        p = self.poser(values)
+        ctx = _context()
+        prog = _program()
+        with ctx:
+            self._fbo.use()
+            ctx.viewport = (0, 0, self._fw, self._fh)
+            self._fbo.clear(0.0, 0.0, 0.0, 0.0)
+            ctx.enable(moderngl.BLEND)
+            ctx.disable(moderngl.CULL_FACE | moderngl.DEPTH_TEST)
+            ctx.blend_func = moderngl.ONE, moderngl.ONE_MINUS_SRC_ALPHA
+            prog["u_canvas"].value = (float(self.rig.canvas.width), float(self.rig.canvas.height))
+            prog["u_view"].value = (1.0, 0.0, 0.0)
+            prog["u_tex"].value = 0
+            for i in p.order:
+                entry = self._layers[i]
+                if entry is None or p.opacity[i] <= 0.0:
+                    continue
+                tex, pos, vao = entry
+                pos.write(p.vertices[i].astype("f4").tobytes())
+                tex.use(0)
+                prog["u_opacity"].value = float(p.opacity[i])
+                vao.render(moderngl.TRIANGLES)
+            self._out.use()
+            ctx.viewport = (0, 0, self.width, self.height)
+            ctx.disable(moderngl.BLEND)
+            self._ss_tex.use(0)
+            _resolve_program()["u_src"].value = 0
+            self._resolve_vao.render(moderngl.TRIANGLES, vertices=3)
+            raw = self._out.read(components=4, dtype="f4")
+        return np.frombuffer(raw, np.float32).reshape(self.height, self.width, 4)[::-1].copy()
+
+    def render(self, values: dict[str, float] | None = None, background: tuple[int, int, int] | None = None) -> np.ndarray:
+        """(H, W, 4) uint8 straight-alpha RGBA (opaque when ``background`` is given)."""
+        img = self.render_premultiplied(values)
+        if background is not None:
+            img = composite_background(img, background)
+        return to_straight_uint8(img)
+
+    def release(self) -> None:
+        with _context():
+            for entry in self._layers:
+                if entry is not None:
+                    for obj in entry:
+                        obj.release()
+            for obj in (self._fbo, self._out, self._ss_tex, self._resolve_vao):
+                obj.release()
+        self._layers = []
+
+
+def render(rig: Rig, values: dict[str, float] | None = None, size: int | None = None,
+           background: tuple[int, int, int] | None = None) -> np.ndarray:
+    """Render one pose of ``rig``: (H, W, 4) uint8 straight-alpha RGBA."""
+    r = Renderer(rig, size)
+    try:
+        return r.render(values, background)
+    finally:
+        r.release()

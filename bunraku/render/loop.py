@@ -1,0 +1,37 @@
+"""Parameter loops: the paper's 24-frame Body/Face Angle X sweeps, for any parameter."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bunraku.render.gl import Renderer
+from bunraku.rig.model import Rig
+from bunraku.rig.pose import Poser, UnknownParameterError
+
+
+def loop_values(rig: Rig, param: str, frames: int = 24, base: dict[str, float] | None = None) -> list[dict[str, float]]:
+    """One cycle rest -> max -> rest -> min -> rest of ``param`` (a sine in time, scaled to
+    each side of the default separately, so asymmetric ranges reach both ends)."""
+    poser = Poser(rig)
+    values = poser.values(base)
+    if param not in values:
+        raise UnknownParameterError(param, poser.param_ids)
+    p = rig.parameter(param)
+    out = []
+    for k in range(frames):
+        s = math.sin(2.0 * math.pi * k / frames)
+        v = p.default + s * ((p.max - p.default) if s >= 0 else (p.default - p.min))
+        out.append({**values, param: float(v)})
+    return out
+
+
+def render_frames(rig: Rig, values_list: list[dict[str, float]], size: int | None = None, progress=None) -> list[np.ndarray]:
+    """Render every pose in ``values_list``; ``progress`` wraps the iterable (e.g. tqdm)."""
+    r = Renderer(rig, size)
+    try:
+        it = progress(values_list) if progress else values_list
+        return [r.render(v) for v in it]
+    finally:
+        r.release()

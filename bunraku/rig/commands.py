@@ -1,0 +1,83 @@
+"""``bunraku info`` and ``bunraku pose``."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from bunraku.cliutil import add_set_option, load_bundle, parse_set
+from bunraku.rig import Rig, pose
+from bunraku.rig.bundle import texture_paths
+
+
+def info_dict(rig: Rig, textures: list[str]) -> dict:
+    """The stable ``bunraku info --json`` shape (other tools rely on it)."""
+    keys: dict[str, set] = {}
+    for t in rig.tracks:
+        keys.setdefault(t.parameter, set()).update(float(k) for k in t.keys)
+    return {
+        "canvas": {"width": rig.canvas.width, "height": rig.canvas.height},
+        "parameters": [
+            {"id": p.id, "name": p.name, "min": p.min, "default": p.default, "max": p.max,
+             "keys": sorted(keys.get(p.id, ()))}
+            for p in rig.parameters
+        ],
+        "layers": [
+            {"id": l.id, "name": l.name, "class": l.cls, "part": l.part,
+             "vertex_count": l.mesh.vertex_count, "triangle_count": l.mesh.triangle_count,
+             "box": list(l.box), "texture": textures[i]}
+            for i, l in enumerate(rig.layers)
+        ],
+        "tracks": len(rig.tracks),
+        "meta": rig.meta,
+    }
+
+
+def _info(args) -> int:
+    rig = load_bundle(args.bundle)
+    d = info_dict(rig, texture_paths(args.bundle))
+    if args.json:
+        print(json.dumps(d, indent=1, ensure_ascii=False))
+        return 0
+    c = d["canvas"]
+    nv = sum(l["vertex_count"] for l in d["layers"])
+    nt = sum(l["triangle_count"] for l in d["layers"])
+    print(f"{args.bundle}: canvas {c['width']}x{c['height']}, {len(d['layers'])} layers, "
+          f"{nv} vertices, {nt} triangles, {d['tracks']} tracks")
+    print("parameters:")
+    for p in d["parameters"]:
+        ks = ", ".join(f"{k:g}" for k in p["keys"]) or "no tracks"
+        print(f"  {p['id']:<20} [{p['min']:g}, {p['max']:g}] default {p['default']:g}; keys {ks}")
+    print("layers (back to front):")
+    for l in d["layers"]:
+        print(f"  {l['id']:<24} {l['class']:<22} {l['vertex_count']:>5} v {l['triangle_count']:>5} t  box {l['box']}")
+    return 0
+
+
+def _pose(args) -> int:
+    rig = load_bundle(args.bundle)
+    p = pose(rig, parse_set(args.set))
+    out = []
+    for i in p.order:
+        l = rig.layers[i]
+        px = rig.canvas.to_pixels(p.vertices[i])
+        out.append({"id": l.id, "opacity": float(p.opacity[i]),
+                    "vertices": np.round(px, 4).tolist()})
+    print(json.dumps({"layers": out}))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("info", help="describe a bundle", description="Describe a .bunraku bundle.")
+    p.add_argument("bundle", help="a .bunraku bundle directory")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=_info)
+
+    p = sub.add_parser(
+        "pose", help="print posed vertices", description="Print every layer's posed vertices "
+        "in canvas pixels (y down), in draw order, as JSON.")
+    p.add_argument("bundle", help="a .bunraku bundle directory")
+    add_set_option(p)
+    p.add_argument("--json", action="store_true", help="JSON output (the only format; kept for clarity)")
+    p.set_defaults(func=_pose)

@@ -1,0 +1,233 @@
+"""The Rig: the one asset every stage of Bunraku reads or writes (paper Eq. 1).
+
+Frames
+------
+*Canvas pixels*: x right, y down, origin at the top-left corner of the canvas.
+*Shared frame* (a.k.a. frame units): ``v = (p - centre) / (max(W, H) / 2)`` with the
+canvas centre ``((W) / 2, (H) / 2)``; x right, y down, aspect kept, so the longer canvas
+side spans [-1, 1]. All mesh vertices and all offsets are stored in the shared frame.
+*UVs*: into the layer's own texture, u right and v down, (0, 0) the top-left corner of
+the texture's first texel, (1, 1) the bottom-right corner of its last.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bunraku.rig.taxonomy import SUBCLASSES
+
+
+@dataclass
+class Canvas:
+    width: int
+    height: int
+
+    @property
+    def scale(self) -> float:
+        """Canvas pixels per shared-frame unit."""
+        return max(self.width, self.height) / 2.0
+
+    def to_frame(self, px: np.ndarray) -> np.ndarray:
+        """Canvas pixels (..., 2) -> shared frame units (..., 2), float64."""
+        c = np.array([self.width / 2.0, self.height / 2.0])
+        return (np.asarray(px, np.float64) - c) / self.scale
+
+    def to_pixels(self, v: np.ndarray) -> np.ndarray:
+        """Shared frame units (..., 2) -> canvas pixels (..., 2), float64."""
+        c = np.array([self.width / 2.0, self.height / 2.0])
+        return np.asarray(v, np.float64) * self.scale + c
+
+
+@dataclass
+class Mesh:
+    """A layer's triangle mesh.
+
+    vertices: (N, 2) float32, shared frame units.
+    triangles: (M, 3) int32 indices into vertices.
+    uvs: (N, 2) float32 texture coordinates of each vertex (see module docstring).
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    uvs: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.vertices = np.ascontiguousarray(self.vertices, np.float32).reshape(-1, 2)
+        self.triangles = np.ascontiguousarray(self.triangles, np.int32).reshape(-1, 3)
+        self.uvs = np.ascontiguousarray(self.uvs, np.float32).reshape(-1, 2)
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def triangle_count(self) -> int:
+        return int(self.triangles.shape[0])
+
+
+@dataclass
+class Layer:
+    """One drawable layer.
+
+    texture: (h, w, 4) uint8 RGBA with straight (not premultiplied) alpha.
+    box: (x, y, w, h) integer canvas pixels where the texture sits; w, h match the texture.
+    cls: a taxonomy subclass id such as ``"eyes/iris_l"`` (see ``bunraku.rig.taxonomy``).
+    opacity: rest opacity in [0, 1].
+    part: the source rig's part / group name, if any (kept for merging and display).
+    """
+
+    id: str
+    name: str
+    cls: str
+    texture: np.ndarray
+    box: tuple[int, int, int, int]
+    mesh: Mesh
+    opacity: float = 1.0
+    part: str = ""
+
+    def __post_init__(self) -> None:
+        self.texture = np.ascontiguousarray(self.texture, np.uint8)
+        self.box = tuple(int(b) for b in self.box)  # type: ignore[assignment]
+
+
+@dataclass
+class Parameter:
+    id: str
+    min: float
+    default: float
+    max: float
+    name: str = ""
+
+    def clamp(self, value: float) -> float:
+        return float(min(max(value, self.min), self.max))
+
+
+@dataclass
+class Track:
+    """Keyposes of one parameter for one layer.
+
+    keys: (K,) float32 parameter values, strictly increasing.
+    offsets: (K, N, 2) float32 vertex offsets from the rest mesh at each key, frame units.
+    opacity: optional (K,) float32 layer opacity at each key (absolute, in [0, 1]).
+    draw_order: optional (K,) float32 draw-order value at each key (absolute; the rest
+        draw order of layer i is i).
+    """
+
+    layer: str
+    parameter: str
+    keys: np.ndarray
+    offsets: np.ndarray
+    opacity: np.ndarray | None = None
+    draw_order: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.keys = np.ascontiguousarray(self.keys, np.float32).reshape(-1)
+        k = self.keys.shape[0]
+        self.offsets = np.ascontiguousarray(self.offsets, np.float32).reshape(k, -1, 2)
+        if self.opacity is not None:
+            self.opacity = np.ascontiguousarray(self.opacity, np.float32).reshape(k)
+        if self.draw_order is not None:
+            self.draw_order = np.ascontiguousarray(self.draw_order, np.float32).reshape(k)
+
+
+@dataclass(eq=False)
+class Rig:
+    """A drivable character: layers back to front, parameters, and per-(layer, parameter)
+    keypose tracks. ``meta`` is free-form JSON-serialisable provenance (source, tool)."""
+
+    canvas: Canvas
+    layers: list[Layer]
+    parameters: list[Parameter]
+    tracks: list[Track] = field(default_factory=list)
+    meta: dict = field(default_factory=dict)
+
+    def layer(self, layer_id: str) -> Layer:
+        for l in self.layers:
+            if l.id == layer_id:
+                return l
+        raise KeyError(layer_id)
+
+    def parameter(self, param_id: str) -> Parameter:
+        for p in self.parameters:
+            if p.id == param_id:
+                return p
+        raise KeyError(param_id)
+
+    def tracks_of(self, param_id: str) -> list[Track]:
+        return [t for t in self.tracks if t.parameter == param_id]
+
+    def rest_values(self) -> dict[str, float]:
+        return {p.id: float(p.default) for p in self.parameters}
+
+
+class RigError(ValueError):
+    """A Rig that breaks an invariant; the message names the field."""
+
+
+def validate(rig: Rig) -> None:
+    """Check every structural invariant of a Rig; raise RigError naming the first broken one."""
+    if rig.canvas.width < 1 or rig.canvas.height < 1:
+        raise RigError(f"canvas: size {rig.canvas.width}x{rig.canvas.height} is not positive")
+    ids = set()
+    for i, l in enumerate(rig.layers):
+        where = f"layers[{i}] ({l.id!r})"
+        if l.id in ids:
+            raise RigError(f"{where}.id: duplicate layer id")
+        ids.add(l.id)
+        if l.cls not in SUBCLASSES:
+            raise RigError(f"{where}.class: {l.cls!r} is not a taxonomy subclass")
+        if l.texture.ndim != 3 or l.texture.shape[2] != 4:
+            raise RigError(f"{where}.texture: expected an RGBA image, got shape {l.texture.shape}")
+        x, y, w, h = l.box
+        if (h, w) != l.texture.shape[:2]:
+            raise RigError(
+                f"{where}.box: size {w}x{h} disagrees with the texture's "
+                f"{l.texture.shape[1]}x{l.texture.shape[0]}"
+            )
+        m = l.mesh
+        if m.uvs.shape != m.vertices.shape:
+            raise RigError(f"{where}.mesh.uvs: {m.uvs.shape[0]} uvs for {m.vertex_count} vertices")
+        if m.triangles.size and (m.triangles.min() < 0 or m.triangles.max() >= m.vertex_count):
+            raise RigError(f"{where}.mesh.triangles: index out of range 0..{m.vertex_count - 1}")
+        for name, arr in (("vertices", m.vertices), ("uvs", m.uvs)):
+            if not np.isfinite(arr).all():
+                raise RigError(f"{where}.mesh.{name}: non-finite number")
+        if not (0.0 <= l.opacity <= 1.0):
+            raise RigError(f"{where}.opacity: {l.opacity} is outside [0, 1]")
+    pids = set()
+    for i, p in enumerate(rig.parameters):
+        if p.id in pids:
+            raise RigError(f"parameters[{i}].id: duplicate parameter id {p.id!r}")
+        pids.add(p.id)
+        if not (np.isfinite([p.min, p.default, p.max]).all() and p.min <= p.default <= p.max):
+            raise RigError(f"parameters[{i}] ({p.id!r}): need min <= default <= max, finite")
+        if p.min == p.max:
+            raise RigError(f"parameters[{i}] ({p.id!r}): min equals max")
+    seen = set()
+    counts = {l.id: l.mesh.vertex_count for l in rig.layers}
+    for i, t in enumerate(rig.tracks):
+        where = f"tracks[{i}] ({t.layer!r}, {t.parameter!r})"
+        if t.layer not in counts:
+            raise RigError(f"{where}.layer: no such layer")
+        if t.parameter not in pids:
+            raise RigError(f"{where}.parameter: no such parameter")
+        if (t.layer, t.parameter) in seen:
+            raise RigError(f"{where}: duplicate track")
+        seen.add((t.layer, t.parameter))
+        if t.keys.size < 1:
+            raise RigError(f"{where}.keys: empty")
+        if not np.isfinite(t.keys).all() or np.any(np.diff(t.keys) <= 0):
+            raise RigError(f"{where}.keys: must be finite and strictly increasing")
+        if t.offsets.shape != (t.keys.size, counts[t.layer], 2):
+            raise RigError(
+                f"{where}.offsets: shape {t.offsets.shape} disagrees with "
+                f"{t.keys.size} keys x {counts[t.layer]} vertices"
+            )
+        if not np.isfinite(t.offsets).all():
+            raise RigError(f"{where}.offsets: non-finite number")
+        for name in ("opacity", "draw_order"):
+            arr = getattr(t, name)
+            if arr is not None and not np.isfinite(arr).all():
+                raise RigError(f"{where}.{name}: non-finite number")
