@@ -15,6 +15,15 @@ from bunraku.rig.pose import UnknownParameterError
 COMMAND_MODULES = [
     "bunraku.rig.commands",
     "bunraku.render.commands",
+    "bunraku.export.commands",
+    "bunraku.corpus.commands",
+    "bunraku.decompose.commands",
+    "bunraku.viewer.commands",
+    "bunraku.mesh.commands",
+    "bunraku.edit.commands",
+    "bunraku.animate.commands",
+    "bunraku.train.commands",
+    "bunraku.corpus.pack",
 ]
 
 
@@ -42,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("bunraku: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # output piped into `head` and the like: not an error of ours
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

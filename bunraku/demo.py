@@ -1,7 +1,12 @@
 """`make demo`: the main job on the built-in example, outputs under ``out/``.
 
-Renders the example rig's paper-style 24-frame loops (face and body Angle X), a contact
-sheet of key poses, and prints where everything went.
+1. ``bunraku rig`` on the example's layered PSD: mesh every layer from its alpha, predict
+   the 8-parameter keypose tracks with the shipped Stage 2 checkpoint, write the bundle
+   and a preview loop.
+2. ``bunraku rig`` on the example flattened to one PNG: Stage 1 (the CPU decomposer)
+   first, then the same.
+3. The hand-authored example rig's paper-style 24-frame face and body Angle X loops and a
+   contact sheet of key poses, for comparison.
 """
 
 from __future__ import annotations
@@ -11,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bunraku.example import example_bundle_path
+from bunraku.cli import main as cli
+from bunraku.example import example_bundle_path, example_flat_png_path, example_psd_path
 from bunraku.render import Renderer, loop_values, render_frames, write_animation, write_png
 from bunraku.rig import load
 
@@ -23,24 +29,36 @@ SHEET_POSES = [
     {"ParamAngleZ": 30, "ParamMouthOpenY": 1},
     {"ParamBodyAngleZ": -10, "ParamEyeLOpen": 0, "ParamEyeROpen": 0},
 ]
+BG = (240, 240, 245)
+
+
+def _sheet(bundle: Path, out: Path) -> Path:
+    r = Renderer(load(bundle), 384)
+    try:
+        return write_png(np.concatenate([r.render(v, BG) for v in SHEET_POSES], axis=1), out)
+    finally:
+        r.release()
 
 
 def main() -> int:
     from tqdm import tqdm
 
     OUT.mkdir(exist_ok=True)
-    rig = load(example_bundle_path())
     written = []
+    for name, src in (("psd", example_psd_path()), ("flat", example_flat_png_path())):
+        bundle, preview = OUT / f"example-{name}.bunraku", OUT / f"example-{name}-preview.mp4"
+        rc = cli(["rig", str(src), "-o", str(bundle), "--preview", str(preview), "--force"])
+        if rc:
+            return rc
+        written += [bundle, preview, _sheet(bundle, OUT / f"example-{name}-poses.png")]
+
+    rig = load(example_bundle_path())
     for pid in ("ParamAngleX", "ParamBodyAngleX"):
         frames = render_frames(rig, loop_values(rig, pid, 24), size=512,
-                               progress=lambda it, pid=pid: tqdm(it, desc=f"loop {pid}", unit="frame"))
-        written.append(write_animation(frames, OUT / f"example-{pid}.mp4", fps=24, background=(240, 240, 245)))
-    r = Renderer(rig, 384)
-    try:
-        sheet = np.concatenate([r.render(v, (240, 240, 245)) for v in SHEET_POSES], axis=1)
-    finally:
-        r.release()
-    written.append(write_png(sheet, OUT / "example-poses.png"))
+                               progress=lambda it, pid=pid: tqdm(it, desc=f"hand-rigged loop {pid}", unit="frame"))
+        written.append(write_animation(frames, OUT / f"example-hand-rigged-{pid}.mp4", fps=24, background=BG))
+    written.append(_sheet(example_bundle_path(), OUT / "example-hand-rigged-poses.png"))
+    print()
     for p in written:
         print(f"wrote {p}")
     return 0

@@ -3,18 +3,15 @@ rigged bundle. ``python -m bunraku.example.files`` regenerates them (determinist
 
 from __future__ import annotations
 
-import os
 import sys
-import tempfile
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
-from psd_tools import PSDImage
-from psd_tools.api.layers import Group, PixelLayer
 
 from bunraku.example.character import HEIGHT, WIDTH
+from bunraku.export.psd import export_psd
 from bunraku.rig import save
 from bunraku.rig.model import Rig
 
@@ -40,33 +37,6 @@ def example_bundle_path() -> Path:
     return _data_dir() / "example.bunraku"
 
 
-def write_psd(rig: Rig, path: Path) -> None:
-    """The rig's layers as a layered PSD; layer ``part`` names nest into groups by '/'."""
-    psd = PSDImage.new("RGBA", (rig.canvas.width, rig.canvas.height))
-    # groups nest by '/' in `part`; a run of consecutive layers shares one group, so the
-    # document order stays the draw order even when parts interleave
-    open_groups: list[tuple[str, object]] = []
-    for l in rig.layers:
-        names = [n for n in l.part.split("/") if n]
-        keep = 0
-        while keep < min(len(names), len(open_groups)) and open_groups[keep][0] == names[keep]:
-            keep += 1
-        del open_groups[keep:]
-        for n in names[keep:]:
-            parent = open_groups[-1][1] if open_groups else psd
-            open_groups.append((n, Group.new(parent, name=n)))
-        x, y, w, h = l.box
-        parent = open_groups[-1][1] if open_groups else psd
-        PixelLayer.frompil(Image.fromarray(l.texture), parent, name=l.name, top=y, left=x)
-    fd, tmp = tempfile.mkstemp(suffix=".psd", dir=path.parent)
-    os.close(fd)
-    try:
-        psd.save(tmp)
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
-
-
 def flatten(rig: Rig) -> np.ndarray:
     """Straight-alpha 'over' of every layer at rest, back to front: (H, W, 4) uint8."""
     acc = np.zeros((HEIGHT, WIDTH, 4), np.float64)
@@ -88,7 +58,7 @@ def write_example_files(dest: Path | None = None) -> Path:
     dest.mkdir(parents=True, exist_ok=True)
     rig = build_example_rig()
     save(rig, dest / "example.bunraku", overwrite=True)
-    write_psd(rig, dest / "example.psd")
+    export_psd(rig, dest / "example.psd", force=True)
     Image.fromarray(flatten(rig)).save(dest / "example.png", format="PNG")
     return dest
 

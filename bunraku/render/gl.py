@@ -9,6 +9,7 @@ the GPU into a float target (paper App. "Rendering").
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from importlib import resources
 
@@ -16,7 +17,7 @@ import moderngl
 import numpy as np
 
 from bunraku.errors import UserError
-from bunraku.render.textures import composite_background, mip_chain, premultiply, quantize8, to_straight_uint8
+from bunraku.render.textures import mip_chain, premultiply, quantize8
 from bunraku.rig.model import Rig
 from bunraku.rig.pose import Poser
 
@@ -31,6 +32,9 @@ def shader_source(name: str) -> str:
 
 @lru_cache(maxsize=1)
 def _context() -> moderngl.Context:
+    # llvmpipe's own thread count guess ran 1.6x slower here than one thread per usable
+    # core (benchmarks/bench_render.py); a user's explicit setting wins
+    os.environ.setdefault("LP_NUM_THREADS", str(len(os.sched_getaffinity(0))))
     try:
         return moderngl.create_context(standalone=True, backend="egl", require=330)
     except Exception as e:  # no EGL / no Mesa: a setup problem, not a bug
@@ -48,14 +52,28 @@ void main() {
 }
 """
 
-# the supersampling resolve: exact 2x2 box average of the supersampled framebuffer
+# The supersampling resolve: an exact 2x2 box average of the supersampled framebuffer.
+# u_straight = 0 keeps it premultiplied (float target); 1 optionally puts it over the
+# opaque colour u_bg (when u_bg.a > 0) and un-premultiplies for an 8-bit target, zeroing
+# the colour of pixels whose alpha rounds to 0 (as textures.to_straight_uint8 does).
 _RESOLVE_FS = """#version 330
 uniform sampler2D u_src;
+uniform int u_straight;
+uniform vec4 u_bg;
 out vec4 o_color;
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy) * 2;
-    o_color = 0.25 * (texelFetch(u_src, p, 0) + texelFetch(u_src, p + ivec2(1, 0), 0)
-                      + texelFetch(u_src, p + ivec2(0, 1), 0) + texelFetch(u_src, p + ivec2(1, 1), 0));
+    vec4 c = 0.25 * (texelFetch(u_src, p, 0) + texelFetch(u_src, p + ivec2(1, 0), 0)
+                     + texelFetch(u_src, p + ivec2(0, 1), 0) + texelFetch(u_src, p + ivec2(1, 1), 0));
+    if (u_straight == 0) {
+        o_color = c;
+        return;
+    }
+    if (u_bg.a > 0.0) {
+        c = vec4(c.rgb + (1.0 - c.a) * u_bg.rgb, 1.0);
+    }
+    float a8 = floor(clamp(c.a, 0.0, 1.0) * 255.0 + 0.5);
+    o_color = a8 > 0.0 ? vec4(clamp(c.rgb / c.a, 0.0, 1.0), a8 / 255.0) : vec4(0.0);
 }
 """
 
@@ -100,10 +118,24 @@ class Renderer:
             self._ss_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._fbo = ctx.framebuffer(color_attachments=[self._ss_tex])
             self._out = ctx.framebuffer(color_attachments=[ctx.renderbuffer((self.width, self.height), 4, dtype="f4")])
+            self._out8 = ctx.framebuffer(color_attachments=[ctx.renderbuffer((self.width, self.height), 4, dtype="f1")])
             self._resolve_vao = ctx.vertex_array(_resolve_program(), [])
+            # one position buffer for every layer, written once a frame; indices are
+            # pre-offset into it, so each layer is one indexed draw of its own range
+            counts = [l.mesh.vertex_count for l in rig.layers]
+            starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+            self._pos = ctx.buffer(reserve=max(int(starts[-1]), 1) * 8)
+            uvs = np.concatenate([l.mesh.uvs for l in rig.layers] or [np.zeros((1, 2))]).astype("f4")
+            self._uv = ctx.buffer(uvs.tobytes())
+            idx = [l.mesh.triangles.astype(np.int64) + starts[i] for i, l in enumerate(rig.layers)]
+            self._ibo = ctx.buffer(np.concatenate(idx or [np.zeros((1, 3))]).astype("u4").tobytes())
+            self._vao = ctx.vertex_array(prog, [(self._pos, "2f", "a_pos"), (self._uv, "2f", "a_uv")],
+                                         self._ibo, index_element_size=4)
             self._layers = []
+            first = 0
             for layer in rig.layers:
                 m = layer.mesh
+                n_idx = 3 * m.triangle_count
                 if m.triangle_count == 0:
                     self._layers.append(None)
                     continue
@@ -114,14 +146,14 @@ class Renderer:
                     tex.write(quantize8(lv).tobytes(), level=i)
                 tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
                 tex.repeat_x = tex.repeat_y = False
-                pos = ctx.buffer(reserve=m.vertex_count * 8)
-                uv = ctx.buffer(m.uvs.astype("f4").tobytes())
-                ibo = ctx.buffer(m.triangles.astype("u4").tobytes())
-                vao = ctx.vertex_array(prog, [(pos, "2f", "a_pos"), (uv, "2f", "a_uv")], ibo, index_element_size=4)
-                self._layers.append((tex, pos, vao))
+                self._layers.append((tex, first, n_idx))
+                first += n_idx
 
     def render_premultiplied(self, values: dict[str, float] | None = None) -> np.ndarray:
         """(H, W, 4) float32 premultiplied RGBA in [0, 1]."""
+        return self._draw(values, None, straight=False)
+
+    def _draw(self, values, background, straight: bool) -> np.ndarray:
         p = self.poser(values)
         ctx = _context()
         prog = _program()
@@ -135,38 +167,45 @@ class Renderer:
             prog["u_canvas"].value = (float(self.rig.canvas.width), float(self.rig.canvas.height))
             prog["u_view"].value = (1.0, 0.0, 0.0)
             prog["u_tex"].value = 0
+            if p.vertices:
+                self._pos.write(np.concatenate(p.vertices).astype("f4").tobytes())
             for i in p.order:
                 entry = self._layers[i]
                 if entry is None or p.opacity[i] <= 0.0:
                     continue
-                tex, pos, vao = entry
-                pos.write(p.vertices[i].astype("f4").tobytes())
+                tex, first, n_idx = entry
                 tex.use(0)
                 prog["u_opacity"].value = float(p.opacity[i])
-                vao.render(moderngl.TRIANGLES)
-            self._out.use()
+                self._vao.render(moderngl.TRIANGLES, vertices=n_idx, first=first)
+            target = self._out8 if straight else self._out
+            target.use()
             ctx.viewport = (0, 0, self.width, self.height)
             ctx.disable(moderngl.BLEND)
             self._ss_tex.use(0)
-            _resolve_program()["u_src"].value = 0
+            res = _resolve_program()
+            res["u_src"].value = 0
+            res["u_straight"].value = int(straight)
+            bg = (0.0, 0.0, 0.0, 0.0) if background is None else tuple(c / 255.0 for c in background) + (1.0,)
+            res["u_bg"].value = bg
             self._resolve_vao.render(moderngl.TRIANGLES, vertices=3)
-            raw = self._out.read(components=4, dtype="f4")
+            if straight:
+                raw = target.read(components=4, dtype="f1")
+                return np.frombuffer(raw, np.uint8).reshape(self.height, self.width, 4)[::-1].copy()
+            raw = target.read(components=4, dtype="f4")
         return np.frombuffer(raw, np.float32).reshape(self.height, self.width, 4)[::-1].copy()
 
     def render(self, values: dict[str, float] | None = None, background: tuple[int, int, int] | None = None) -> np.ndarray:
         """(H, W, 4) uint8 straight-alpha RGBA (opaque when ``background`` is given)."""
-        img = self.render_premultiplied(values)
-        if background is not None:
-            img = composite_background(img, background)
-        return to_straight_uint8(img)
+        return self._draw(values, background, straight=True)
 
     def release(self) -> None:
         with _context():
             for entry in self._layers:
                 if entry is not None:
-                    for obj in entry:
-                        obj.release()
-            for obj in (self._fbo, self._out, self._ss_tex, self._resolve_vao):
+                    entry[0].release()
+            for obj in (self._vao, self._pos, self._uv, self._ibo):
+                obj.release()
+            for obj in (self._fbo, self._out, self._out8, self._ss_tex, self._resolve_vao):
                 obj.release()
         self._layers = []
 

@@ -1,0 +1,1 @@
+"""Stage 2: the joint multi-layer keypose transformer, its baselines, checkpoints and CLI."""

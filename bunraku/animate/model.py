@@ -1,0 +1,215 @@
+"""The Stage 2 keypose transformer (paper §3.4, Eqs. 9-14).
+
+One token per mesh vertex of every layer of a character, all layers in one sequence, one
+non-autoregressive forward pass per (parameter, keypose). Coordinates are in the shared
+frame (``bunraku.rig.model``: the longer canvas side spans [-1, 1], x right, y down);
+predicted displacements are in the same frame units.
+
+Token embedding (Eq. 10): ``h = W_v[γ6(v); e_par(p); γ3(q̄); e_lay(i)] + W_a·φ(layer)``.
+Blocks: pre-norm ``x += MHA(LN(x)); x += MLP(LN(x))``, MLP ×4, no causal mask, a
+key-padding mask so batched characters never see each other, attention through
+``scaled_dot_product_attention`` (never materialises the T×T matrix for the joint
+model). ``per_layer=True`` adds the block-diagonal constraint of Eq. 11 (a token attends
+only to its own layer): the paper's per-layer baseline, identical in every other respect.
+Heads (Eqs. 12-13): ``u = tanh(f_dir(H))``, ``s = f_mag(H)``, ``Δv = u·exp(s)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture record. The defaults are the paper's sizes (5,145,347 parameters with
+    8 parameter ids and 3-layer heads). ``appearance_dim`` is the frozen encoder's pooled
+    width (384 = DINOv2-small as in the paper; EfficientNet-Lite0 gives 1280).
+    ``layer_slots`` rows of the layer-identity table: layer ``i`` of an ``N``-layer
+    character uses row ``i`` when ``N <= layer_slots`` and row ``floor(i*slots/N)``
+    otherwise (its relative depth), so any layer count runs on the same weights."""
+
+    vocab_size: int = 8
+    d_model: int = 256
+    n_blocks: int = 6
+    n_heads: int = 4
+    mlp_ratio: int = 4
+    pos_freqs: int = 6
+    key_freqs: int = 3
+    par_dim: int = 64
+    lay_dim: int = 64
+    layer_slots: int = 28
+    appearance_dim: int = 384
+    head_layers: int = 3
+    per_layer: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown architecture fields {sorted(unknown)}")
+        return cls(**d)
+
+
+def fourier(x: torch.Tensor, m: int) -> torch.Tensor:
+    """γ_m(x) = [x, {sin(2^l π x), cos(2^l π x)}_{l<m}] on the last axis: (..., c) ->
+    (..., c(1 + 2m))."""
+    freqs = (2.0 ** torch.arange(m, device=x.device, dtype=x.dtype)) * math.pi
+    ang = x[..., :, None] * freqs  # (..., c, m)
+    return torch.cat([x, torch.sin(ang).flatten(-2), torch.cos(ang).flatten(-2)], dim=-1)
+
+
+def layer_slot(layer_index: torch.Tensor, n_layers: torch.Tensor, slots: int) -> torch.Tensor:
+    """Row of the layer-identity table for layer ``layer_index`` (0 = back) of a character
+    with ``n_layers`` layers (both long tensors that broadcast)."""
+    n = n_layers.clamp(min=1)
+    squeezed = torch.div(layer_index * slots, n, rounding_mode="floor")
+    return torch.where(n <= slots, layer_index, squeezed).clamp(0, slots - 1)
+
+
+class Block(nn.Module):
+    def __init__(self, d: int, heads: int, mlp_ratio: int):
+        super().__init__()
+        self.heads = heads
+        self.ln1 = nn.LayerNorm(d)
+        self.qkv = nn.Linear(d, 3 * d)
+        self.proj = nn.Linear(d, d)
+        self.ln2 = nn.LayerNorm(d)
+        self.mlp = nn.Sequential(nn.Linear(d, mlp_ratio * d), nn.GELU(), nn.Linear(mlp_ratio * d, d))
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        b, t, d = x.shape
+        q, k, v = self.qkv(self.ln1(x)).view(b, t, 3, self.heads, d // self.heads).unbind(2)
+        a = F.scaled_dot_product_attention(
+            q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=mask
+        )
+        x = x + self.proj(a.transpose(1, 2).reshape(b, t, d))
+        return x + self.mlp(self.ln2(x))
+
+
+def _head(d: int, out: int, layers: int) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    for _ in range(layers - 1):
+        mods += [nn.Linear(d, d), nn.GELU()]
+    mods.append(nn.Linear(d, out))
+    return nn.Sequential(*mods)
+
+
+class KeyposeTransformer(nn.Module):
+    """F_θ2 of Eq. 9. See the module docstring for the equations."""
+
+    def __init__(self, cfg: ModelConfig = ModelConfig()):
+        super().__init__()
+        if cfg.d_model % cfg.n_heads:
+            raise ValueError("d_model must be divisible by n_heads")
+        self.cfg = cfg
+        d = cfg.d_model
+        geo = 2 * (1 + 2 * cfg.pos_freqs) + cfg.par_dim + (1 + 2 * cfg.key_freqs) + cfg.lay_dim
+        self.e_par = nn.Embedding(cfg.vocab_size, cfg.par_dim)
+        self.e_lay = nn.Embedding(cfg.layer_slots, cfg.lay_dim)
+        self.w_v = nn.Linear(geo, d)
+        self.w_a = nn.Linear(cfg.appearance_dim, d)
+        self.blocks = nn.ModuleList(Block(d, cfg.n_heads, cfg.mlp_ratio) for _ in range(cfg.n_blocks))
+        self.ln_f = nn.LayerNorm(d)
+        self.f_dir = _head(d, 2, cfg.head_layers)
+        self.f_mag = _head(d, 1, cfg.head_layers)
+
+    def attention_mask(self, valid: torch.Tensor, token_layer: torch.Tensor) -> torch.Tensor:
+        """Boolean SDPA mask (True = may attend). Joint: key padding only, (B, 1, 1, T).
+        Per-layer: same layer and real key, (B, 1, T, T); a padding query keeps itself so
+        no softmax row is empty."""
+        if not self.cfg.per_layer:
+            return valid[:, None, None, :]
+        same = token_layer[:, :, None] == token_layer[:, None, :]
+        allowed = same & valid[:, None, :]
+        eye = torch.eye(valid.shape[1], dtype=torch.bool, device=valid.device)
+        return (allowed | eye)[:, None]
+
+    def forward(
+        self,
+        vertices: torch.Tensor,
+        token_layer: torch.Tensor,
+        valid: torch.Tensor,
+        n_layers: torch.Tensor,
+        layer_features: torch.Tensor,
+        param: torch.Tensor,
+        qbar: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """vertices (B, T, 2) shared frame; token_layer (B, T) long, the token's layer
+        position (0 = back) in its character; valid (B, T) bool, False on padding;
+        n_layers (B,) long; layer_features (B, Lmax, A) appearance φ per layer position;
+        param (B,) long vocabulary index; qbar (B,) normalised keypose in [-1, 1].
+        Returns u (B, T, 2) in [-1, 1] and s (B, T) log amplitude (frame units)."""
+        b, t, _ = vertices.shape
+        tl = token_layer.clamp(min=0)
+        slot = layer_slot(tl, n_layers[:, None], self.cfg.layer_slots)
+        geo = torch.cat(
+            [
+                fourier(vertices, self.cfg.pos_freqs),
+                self.e_par(param)[:, None, :].expand(b, t, -1),
+                fourier(qbar[:, None, None].expand(b, t, 1), self.cfg.key_freqs),
+                self.e_lay(slot),
+            ],
+            dim=-1,
+        )
+        app = torch.gather(
+            layer_features, 1, tl[:, :, None].expand(b, t, layer_features.shape[-1])
+        )
+        h = self.w_v(geo) + self.w_a(app)
+        mask = self.attention_mask(valid, token_layer)
+        for blk in self.blocks:
+            h = blk(h, mask)
+        h = self.ln_f(h)
+        u = torch.tanh(self.f_dir(h))
+        s = self.f_mag(h).squeeze(-1)
+        return u, s
+
+
+def displacement(u: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """Eq. 13: Δv = u·exp(s), (B, T, 2) frame units."""
+    return u * torch.exp(s)[..., None]
+
+
+#: Floor on a layer's peak amplitude a_i (frame units) before the log in the loss, so a
+#: layer the artist leaves still has a finite target; 100× below the metric's moving-vertex
+#: gate (``bunraku.train.eval.MOVE_GATE``), so it never marks a scored vertex.
+AMPLITUDE_FLOOR = 1e-4
+
+
+def stage2_loss(
+    u: torch.Tensor,
+    s: torch.Tensor,
+    target: torch.Tensor,
+    amplitude: torch.Tensor,
+    valid: torch.Tensor,
+    rho: float = 0.0,
+    lambda_a: float = 1.0,
+) -> torch.Tensor:
+    """Eq. 14. target (B, T, 2) artist Δv; amplitude (B, T) the peak |Δv|_∞ of the
+    token's layer at this (p, q) over the layer's full vertex set; valid (B, T).
+    L1 on the normalised direction ū = clip(Δv/a, -1, 1) and on log a, masked to real
+    tokens, per-layer weight w ∝ a^ρ normalised to unit mean over the real tokens."""
+    a = amplitude.clamp(min=AMPLITUDE_FLOOR)
+    ubar = (target / a[..., None]).clamp(-1.0, 1.0)
+    m = valid.to(u.dtype)
+    if rho:
+        w = a.pow(rho) * m
+        w = w / (w.sum() / m.sum().clamp(min=1))
+    else:
+        w = m
+    n = m.sum().clamp(min=1)
+    l_dir = ((u - ubar).abs().sum(-1) * w).sum() / n
+    l_mag = ((s - torch.log(a)).abs() * w).sum() / n
+    return l_dir + lambda_a * l_mag
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -1,0 +1,338 @@
+"""Source model -> Rig (issue 3, step 2).
+
+Each visible drawable becomes a layer with the drawable's id. Frames:
+
+* the rig's mesh vertices are the drawable's rest vertices in the shared frame of the
+  *source* canvas: ``v = (p - (W_s/2, H_s/2)) / (max(W_s, H_s)/2)``; the rig canvas is the
+  source canvas scaled by ``scale`` (at most ``max_size`` px on the longer side), which
+  leaves frame units unchanged;
+* the layer texture is the drawable's atlas region drawn into rig-canvas pixels at the
+  rest pose (clipping masks at rest baked into alpha), cropped to the rest mesh's box plus
+  a 2-px transparent margin; the layer UVs are the rest vertices in that box.
+
+Tracks: for every parameter of the vocabulary (the paper's 24 by default) that the model
+has (Cubism 2 ids mapped to Cubism 3 ids), keys at the model's own keyform values inside
+its range plus the default (min/default/max when no keyform names the parameter);
+offsets = vertices at the key minus rest with all other parameters at their defaults;
+opacity and draw-order values where they change. A layer gets a track only for the
+parameters that move it, fade it or reorder it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bunraku.corpus.raster import Atlas, unpremultiply, warp
+from bunraku.corpus.source import SourceModel, State, load_atlas
+from bunraku.corpus.taxonomy_rules import classify
+from bunraku.rig.model import Canvas, Layer, Mesh, Parameter, Rig, Track
+from bunraku.rig.parameters import VOCAB_8, VOCAB_24, canonical_id
+
+MARGIN_PX = 2
+#: A track is kept when some vertex moves more than this (source canvas pixels).
+MOVE_EPS_PX = 1e-4
+#: Opacity at or below this counts as hidden (one 8-bit step).
+HIDDEN_OPACITY = 1.0 / 255.0
+
+
+@dataclass
+class ImportReport:
+    name: str
+    format: str
+    version: str
+    layers: int = 0
+    vertices: int = 0
+    parameters: list[str] = field(default_factory=list)
+    tracks: int = 0
+    dropped: dict[str, list[str]] = field(default_factory=dict)
+    taxonomy: dict[str, int] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def params8(self) -> int:
+        return sum(p in VOCAB_8 for p in self.parameters)
+
+    @property
+    def params24(self) -> int:
+        return sum(p in VOCAB_24 for p in self.parameters)
+
+    def line(self) -> str:
+        drop = ", ".join(f"{len(v)} {k}" for k, v in sorted(self.dropped.items()))
+        return (
+            f"{self.name}: {self.format} v{self.version}, {self.layers} layers, {self.vertices} vertices, "
+            f"{self.params8}/8 and {self.params24}/24 parameters, {self.tracks} tracks"
+            + (f"; dropped {drop}" if drop else "")
+            + f" ({self.seconds:.2f} s)"
+        )
+
+
+def is_hit_area(drawable_id: str, hit_ids: set[str]) -> bool:
+    low = drawable_id.lower()
+    return drawable_id in hit_ids or low.startswith("d_ref.") or "hitarea" in low
+
+
+def _lis(seq: list[int]) -> set[int]:
+    """Values of one longest increasing subsequence of ``seq`` (distinct ints)."""
+    tails: list[int] = []
+    tail_pos: list[int] = []
+    prev = [-1] * len(seq)
+    for i, x in enumerate(seq):
+        lo, hi = 0, len(tails)
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if tails[mid] < x:
+                lo = mid + 1
+            else:
+                hi = mid
+        prev[i] = tail_pos[lo - 1] if lo else -1
+        if lo == len(tails):
+            tails.append(x)
+            tail_pos.append(i)
+        else:
+            tails[lo] = x
+            tail_pos[lo] = i
+    out = set()
+    k = tail_pos[-1] if tail_pos else -1
+    while k >= 0:
+        out.add(seq[k])
+        k = prev[k]
+    return out
+
+
+def order_values(rest_index: list[int], st: State, src_of_layer: list[int]) -> dict[int, float]:
+    """Draw-order values (rig layer index -> value) at a state for the layers that move
+    relative to the others; every other layer keeps its rest value (its index).
+
+    The layers that keep their relative order are a longest increasing subsequence of the
+    key order; each mover is placed in the gap after the last kept layer below it."""
+    defined = [i for i in rest_index if st.vertices[src_of_layer[i]] is not None]
+    if not defined:
+        return {}
+    key = sorted(defined, key=lambda i: (st.order[src_of_layer[i]], src_of_layer[i]))
+    keep = _lis(key)
+    if len(keep) == len(key):
+        return {}
+    out: dict[int, float] = {}
+    groups: dict[int, list[int]] = {}
+    last = -1
+    for i in key:
+        if i in keep:
+            last = i
+        else:
+            groups.setdefault(last, []).append(i)
+    for g, movers in groups.items():
+        for j, i in enumerate(movers):
+            out[i] = g + (j + 1) / (len(movers) + 1)
+    return out
+
+
+def _keys_of(p, src_keys: np.ndarray) -> np.ndarray:
+    tol = 1e-6 * max(1.0, p.max - p.min)
+    ks = [float(k) for k in src_keys if p.min - tol <= k <= p.max + tol]
+    ks = [min(max(k, p.min), p.max) for k in ks]
+    if not ks:
+        ks = [p.min, p.max]
+    ks.append(p.default)
+    k32 = np.unique(np.asarray(ks, np.float32))
+    return k32.astype(np.float64)
+
+
+def _texts(source: SourceModel, d) -> list[tuple[str, str]]:
+    parts = {p.id: p for p in source.parts}
+    out = [("id", d.id)]
+    pid, origin = d.part, "part"
+    seen = set()
+    while pid and pid in parts and pid not in seen:
+        seen.add(pid)
+        out += [(origin, parts[pid].name), (origin, pid)]
+        pid, origin = parts[pid].parent, "ancestor"
+    return out
+
+
+def to_rig(
+    source: SourceModel,
+    vocabulary: tuple[str, ...] | None = VOCAB_24,
+    max_size: int = 2048,
+    name: str | None = None,
+) -> tuple[Rig, ImportReport]:
+    """Convert a loaded source model. ``vocabulary=None`` keeps every model parameter
+    (canonical ids where one exists). Returns the rig and its report."""
+    t0 = time.perf_counter()
+    name = name or source.path.stem.replace(".model3", "").replace(".model", "")
+    rep = ImportReport(name, source.format, source.version, notes=list(source.notes))
+    Ws, Hs = source.canvas
+    S = max(Ws, Hs) / 2.0
+    centre = np.array([Ws / 2.0, Hs / 2.0])
+    scale = min(1.0, max_size / max(Ws, Hs))
+    canvas = Canvas(max(1, int(round(Ws * scale))), max(1, int(round(Hs * scale))))
+
+    def frame(p: np.ndarray) -> np.ndarray:
+        return (p - centre) / S
+
+    rest = source.state()
+    kept: list[int] = []
+    for d in source.drawables:
+        why = None
+        if is_hit_area(d.id, source.hit_areas):
+            why = "hit area"
+        elif d.triangles.size == 0 or d.uvs.shape[0] == 0:
+            why = "empty mesh"
+        elif rest.vertices[d.index] is None or not rest.visible[d.index]:
+            why = "hidden at rest"
+        elif rest.opacity[d.index] <= HIDDEN_OPACITY:
+            why = "hidden at rest"
+        elif not (0 <= d.texture < len(source.textures)):
+            why = "texture index out of range"
+        if why:
+            rep.dropped.setdefault(why, []).append(d.id)
+        else:
+            kept.append(d.index)
+    kept.sort(key=lambda i: (rest.order[i], i))
+
+    atlases: dict[int, Atlas] = {}
+
+    def atlas(k: int) -> Atlas:
+        if k not in atlases:
+            atlases[k] = Atlas(load_atlas(source.textures[k]))
+        return atlases[k]
+
+    def rig_px(p: np.ndarray) -> np.ndarray:
+        return canvas.to_pixels(frame(p))
+
+    layers: list[Layer] = []
+    src_of_layer: list[int] = []
+    part_centre: dict[str, list[np.ndarray]] = {}
+    for i in kept:
+        part_centre.setdefault(source.drawables[i].part, []).append(rest.vertices[i].mean(axis=0))
+    # Side by position: a part that spans both sides of the character (both eyes) is
+    # split at its own centre, any other drawable at the character's centre (the median
+    # drawable centre), so one-sided parts do not split themselves.
+    g = float(np.median([c[0] for cs in part_centre.values() for c in cs])) if part_centre else 0.0
+    side_ref = {}
+    for part, cs in part_centre.items():
+        xs = [c[0] for c in cs]
+        side_ref[part] = float(np.mean(xs)) if min(xs) < g < max(xs) else g
+    used_ids: set[str] = set()
+    for i in kept:
+        d = source.drawables[i]
+        p = rig_px(rest.vertices[i])
+        lo = np.floor(p.min(axis=0)).astype(int) - MARGIN_PX
+        hi = np.ceil(p.max(axis=0)).astype(int) + MARGIN_PX
+        box = (int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+        prem = warp(atlas(d.texture), d.uvs, d.triangles, p, box)
+        if d.masks:
+            cover = np.zeros(prem.shape[:2], np.float32)
+            for m in d.masks:
+                md = source.drawables[m]
+                if rest.vertices[m] is None or not (0 <= md.texture < len(source.textures)):
+                    continue
+                a = warp(atlas(md.texture), md.uvs, md.triangles, rig_px(rest.vertices[m]), box)[..., 3]
+                cover = cover + a - cover * a
+            prem *= (1.0 - cover if d.inverted_mask else cover)[..., None]
+        tex = unpremultiply(prem)
+        if tex[..., 3].max() == 0:
+            rep.dropped.setdefault("transparent texture", []).append(d.id)
+            continue
+        right = bool(rest.vertices[i].mean(axis=0)[0] > side_ref[d.part])
+        dec = classify(_texts(source, d), right, tex)
+        counts = ["by_" + dec.by, "side_" + (dec.side_by or "none"), "colour" if dec.colour_guess else ""]
+        if dec.side_by == "name":
+            # how the position rule would have done where the name tells the side
+            counts.append("position_agrees" if dec.subclass.endswith("_l") == right else "position_disagrees")
+        for k in counts:
+            if k:
+                rep.taxonomy[k] = rep.taxonomy.get(k, 0) + 1
+        lid = d.id
+        n = 2
+        while lid in used_ids:  # ids are unique in every model seen; keep it so
+            lid, n = f"{d.id}#{n}", n + 1
+        used_ids.add(lid)
+        uvs = (p - (box[0], box[1])) / (box[2], box[3])
+        layers.append(
+            Layer(
+                id=lid,
+                name=d.id,
+                cls=dec.subclass,
+                texture=tex,
+                box=box,
+                mesh=Mesh(frame(rest.vertices[i]), d.triangles, uvs),
+                opacity=float(rest.opacity[i]),
+                part=d.part,
+            )
+        )
+        src_of_layer.append(i)
+
+    # Parameters of the vocabulary the model has, with the model's own ranges.
+    params: list[Parameter] = []
+    src_ids: list[str] = []
+    for sp in source.parameters:
+        cid = canonical_id(sp.id)
+        if vocabulary is not None and cid not in vocabulary:
+            continue
+        if cid in {p.id for p in params} or not (sp.max > sp.min):
+            continue
+        params.append(Parameter(cid, sp.min, min(max(sp.default, sp.min), sp.max), sp.max, sp.name))
+        src_ids.append(sp.id)
+    if vocabulary is not None:
+        order = {pid: k for k, pid in enumerate(vocabulary)}
+        pairs = sorted(zip(params, src_ids), key=lambda t: order[t[0].id])
+        params, src_ids = [p for p, _ in pairs], [s for _, s in pairs]
+
+    tracks: list[Track] = []
+    rest_index = list(range(len(layers)))
+    for par, sid in zip(params, src_ids):
+        keys = _keys_of(par, source.parameter(sid).keys)
+        states = [rest if k == par.default else source.state({sid: k}) for k in keys]
+        orders = [order_values(rest_index, st, src_of_layer) for st in states]
+        for li, si in enumerate(src_of_layer):
+            ok = [kk for kk, st in enumerate(states) if st.vertices[si] is not None]
+            offs = np.stack([(states[kk].vertices[si] - rest.vertices[si]) / S for kk in ok])
+            op = np.array([states[kk].opacity[si] for kk in ok])
+            dr = np.array([orders[kk].get(li, float(li)) for kk in ok])
+            moves = float(np.abs(offs).max()) * S > MOVE_EPS_PX if offs.size else False
+            fades = bool(np.abs(op - layers[li].opacity).max() > 1e-6)
+            reorders = bool(np.any(dr != li))
+            if not (moves or fades or reorders):
+                continue
+            tracks.append(
+                Track(
+                    layer=layers[li].id,
+                    parameter=par.id,
+                    keys=keys[ok],
+                    offsets=offs,
+                    opacity=op if fades else None,
+                    draw_order=dr if reorders else None,
+                )
+            )
+
+    blends = {
+        l.id: source.drawables[s].blend for l, s in zip(layers, src_of_layer) if source.drawables[s].blend != "normal"
+    }
+    meta = {
+        "importer": "bunraku.corpus",
+        "source": {
+            "file": source.path.name,
+            "format": source.format,
+            "moc_version": source.version,
+            "canvas": [Ws, Hs],
+            "scale": scale,
+            "parameter_ids": dict(zip([p.id for p in params], src_ids)),
+            "drawable_index": src_of_layer,
+        },
+        "parts": [{"id": p.id, "name": p.name, "parent": p.parent} for p in source.parts],
+        "blend_modes": blends,
+        "dropped": rep.dropped,
+    }
+    rig = Rig(canvas, layers, params, tracks, meta)
+    rep.layers = len(layers)
+    rep.vertices = sum(l.mesh.vertex_count for l in layers)
+    rep.parameters = [p.id for p in params]
+    rep.tracks = len(tracks)
+    if blends:
+        rep.notes.append(f"{len(blends)} layers use additive/multiply blending (kept as meta.blend_modes)")
+    rep.seconds = time.perf_counter() - t0
+    return rig, rep

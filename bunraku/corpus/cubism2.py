@@ -1,0 +1,201 @@
+"""Cubism 2 models (``.model.json`` / ``index.json`` + ``.moc``) through live2d-py's
+pure-Python Cubism 2 runtime (``live2d.v2.core``).
+
+The runtime is the reference: every vertex, opacity and draw order the importer uses is
+read from it after ``ModelContext.update()``. Frames: vertices in source canvas pixels
+(the moc's canvas, x right, y down), UVs in atlas image space with v down (the moc's
+own convention; the runtime flips v on load for OpenGL, and we flip it back).
+
+Traps handled here (``docs/corpus-import.md``): the pose file is applied as the
+framework's reset (first part of every group shown); meshes the runtime leaves undefined
+("outside" their keyform range) come back as ``None``; live2d-py prints a banner on
+import and warnings on update, which are captured instead of reaching stdout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from bunraku.corpus.source import (
+    SourceDrawable,
+    SourceError,
+    SourceModel,
+    SourceParameter,
+    SourcePart,
+    State,
+    pose_groups,
+    pose_reset,
+    read_json,
+    resolve_file,
+)
+
+_BLENDS = {0: "normal", 1: "additive", 2: "multiply"}
+
+
+@lru_cache(maxsize=1)
+def _runtime():
+    """live2d-py's Cubism 2 classes, imported with its banner swallowed."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        from live2d.v2.core.id import Id
+        from live2d.v2.core.live2d_model_opengl import Live2DModelOpenGL
+    return Live2DModelOpenGL, Id
+
+
+def is_cubism2_json(doc: dict) -> bool:
+    m = doc.get("model")
+    return isinstance(m, str) and m.lower().endswith(".moc")
+
+
+def _pivot_tables(model_impl):
+    """Every pivot manager of the model (deformers and meshes)."""
+    for part in model_impl.getPartsDataList() or []:
+        for d in part.getDeformer() or []:
+            mgr = getattr(d, "pivotMgr", None) or getattr(d, "pivotManager", None)
+            if mgr is not None:
+                yield mgr
+        for dd in part.getDrawData() or []:
+            if dd.pivotMgr is not None:
+                yield dd.pivotMgr
+
+
+class Cubism2Model(SourceModel):
+    """A Cubism 2 model loaded in live2d-py's pure-Python runtime."""
+
+    def __init__(self, model_json: Path):
+        model_json = Path(model_json)
+        doc = read_json(model_json)
+        if not is_cubism2_json(doc):
+            raise SourceError(f"{model_json}: not a Cubism 2 model json (no 'model' .moc entry)")
+        base = model_json.parent
+        moc_path = resolve_file(base, doc["model"], "moc file", model_json)
+        textures = [
+            resolve_file(base, t, "texture", model_json) for t in (doc.get("textures") or [])
+        ]
+        if not textures:
+            raise SourceError(f"{model_json}: lists no textures")
+        data = moc_path.read_bytes()
+        if len(data) < 4 or data[:3] != b"moc":
+            raise SourceError(f"{moc_path}: not a Cubism 2 .moc file (no 'moc' magic)")
+        Live2DModelOpenGL, Id = _runtime()
+        log = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(log):
+                m = Live2DModelOpenGL.loadModel(data, "", create_renderer=False)
+        except RuntimeError as e:
+            msg = str(e).strip() or type(e).__name__
+            if "Unsupported version" in msg:
+                msg = f"unknown moc version {data[3]} ({msg})"
+            raise SourceError(f"{moc_path}: {msg}") from None
+        except Exception as e:  # a truncated or corrupt moc breaks the reader anywhere
+            raise SourceError(
+                f"{moc_path}: truncated or corrupt moc ({type(e).__name__}: {e})"
+            ) from None
+        mi = m.getModelImpl()
+        ctx = m.getModelContext()
+        self._ctx = ctx
+
+        keys: dict[str, set[float]] = {}
+        for mgr in _pivot_tables(mi):
+            for pp in mgr.paramPivotTable or []:
+                keys.setdefault(str(pp.getParamID()), set()).update(
+                    float(v) for v in pp.getPivotValues()[: pp.getPivotCount()]
+                )
+        params = []
+        for q in mi.getParamDefSet().getParamDefFloatList() or []:
+            pid = str(q.getParamID())
+            params.append(
+                SourceParameter(
+                    pid,
+                    float(q.getMinValue()),
+                    float(q.getDefaultValue()),
+                    float(q.getMaxValue()),
+                    keys=np.array(sorted(keys.get(pid, ())), np.float64),
+                )
+            )
+        self._param_index = {p.id: ctx.getParamIndex(Id.getID(p.id)) for p in params}
+
+        parts = [SourcePart(str(p.getId())) for p in ctx.partsDataList]
+        drawables = []
+        index_of = {str(dd.getId()): i for i, dd in enumerate(ctx.drawDataList)}
+        for i, (dd, dc) in enumerate(zip(ctx.drawDataList, ctx.drawContextList)):
+            uvs = np.asarray(dd.getUvs(), np.float64).reshape(-1, 2).copy()
+            uvs[:, 1] = 1.0 - uvs[:, 1]  # the runtime flipped the moc's v (image space) for GL
+            tris = np.asarray(dd.getIndexArray(), np.int32).reshape(-1, 3)
+            clip = dd.getClipIDList() or []
+            drawables.append(
+                SourceDrawable(
+                    index=i,
+                    id=str(dd.getId()),
+                    texture=int(dd.getTextureNo()),
+                    uvs=uvs,
+                    triangles=tris,
+                    part=parts[dc.partsIndex].id,
+                    masks=[index_of[c] for c in clip if c in index_of],
+                    blend=_BLENDS.get(int(dd.colorCompositionType), "normal"),
+                )
+            )
+
+        notes = []
+        if doc.get("pose"):
+            try:
+                pose_path = resolve_file(base, doc["pose"], "pose file", model_json)
+                groups = pose_groups(read_json(pose_path), "parts_visible", "id", "link")
+                part_index = {p.id: k for k, p in enumerate(parts)}
+                for pid, v in pose_reset(groups).items():
+                    if pid in part_index:
+                        ctx.setPartsOpacity(part_index[pid], v)
+                notes.append(f"pose {pose_path.name} applied")
+            except SourceError as e:
+                notes.append(f"pose not applied: {e}")
+        motions = []
+        for group in (doc.get("motions") or {}).values():
+            for mo in group or []:
+                f = mo.get("file") if isinstance(mo, dict) else None
+                if isinstance(f, str) and (base / f).is_file():
+                    motions.append(base / f)
+        hit = {h["id"] for h in doc.get("hit_areas") or [] if isinstance(h, dict) and "id" in h}
+        super().__init__(
+            path=model_json,
+            format="cubism2",
+            version=str(data[3]),
+            canvas=(float(mi.getCanvasWidth()), float(mi.getCanvasHeight())),
+            parameters=params,
+            parts=parts,
+            drawables=drawables,
+            textures=textures,
+            hit_areas=hit,
+            motions=sorted(set(motions)),
+            notes=notes,
+        )
+        warn = log.getvalue().strip()
+        if warn:
+            self.notes.append(f"runtime said: {warn.splitlines()[0]}")
+
+    def _state(self, values: dict[str, float]) -> State:
+        ctx = self._ctx
+        for pid, v in values.items():
+            ctx.setParamFloat(self._param_index[pid], v)
+        with contextlib.redirect_stdout(io.StringIO()):
+            ctx.update()
+        n = len(ctx.drawDataList)
+        verts: list[np.ndarray | None] = []
+        opacity = np.zeros(n)
+        order = np.zeros(n)
+        visible = np.zeros(n, bool)
+        for i, dc in enumerate(ctx.drawContextList):
+            ok = dc.isAvailable()
+            visible[i] = ok
+            if ok:
+                verts.append(np.asarray(dc.getTransformedPoints(), np.float64).reshape(-1, 2).copy())
+                part_op = ctx.partsContextList[dc.partsIndex].getPartsOpacity()
+                opacity[i] = float(dc.interpolatedOpacity) * float(part_op) * float(dc.baseOpacity)
+                order[i] = float(np.floor(dc.interpolatedDrawOrder))
+            else:
+                verts.append(None)
+                order[i] = float(np.floor(dc.interpolatedDrawOrder or 0))
+        return State(verts, np.clip(opacity, 0.0, 1.0), order, visible)

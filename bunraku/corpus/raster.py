@@ -1,0 +1,158 @@
+"""Drawing atlas triangles into canvas space: the layer textures of an imported rig and
+the source composite the import is checked against.
+
+Frames: destination points in *target pixels* (the rig canvas, x right, y down, pixel
+(i, j) covers [j, j+1] x [i, i+1]); UVs in atlas image space, v down. Sampling is
+bilinear on premultiplied colour (no dark fringes), from an atlas level whose texel
+density is close to the target's (box-filtered halvings), so shrinking does not alias.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+_SHIFT = 8  # sub-pixel bits for cv2.fillConvexPoly
+
+
+class Atlas:
+    """One atlas image, premultiplied float32, with lazily built halvings."""
+
+    def __init__(self, rgba: np.ndarray):
+        a = rgba.astype(np.float32) / 255.0
+        a[..., :3] *= a[..., 3:4]
+        self.levels = [a]
+        self.size = (rgba.shape[1], rgba.shape[0])  # (W, H)
+        self._sat: dict[int, np.ndarray] = {}
+
+    def coverage_table(self, k: int) -> np.ndarray:
+        """Summed-area table of (alpha > 0) at level ``k``, (h+1, w+1) int32."""
+        if k not in self._sat:
+            img = self.level(k)
+            self._sat[k] = cv2.integral((img[..., 3] > 0).astype(np.uint8))
+        return self._sat[k]
+
+    def level(self, k: int) -> np.ndarray:
+        while len(self.levels) <= k:
+            src = self.levels[-1]
+            h, w = src.shape[:2]
+            if min(h, w) < 2:
+                break
+            self.levels.append(cv2.resize(src, (w // 2, h // 2), interpolation=cv2.INTER_AREA))
+        return self.levels[min(k, len(self.levels) - 1)]
+
+
+def _tri_area(p: np.ndarray, tris: np.ndarray) -> float:
+    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
+    e, f = b - a, c - a
+    return float(np.abs(e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]).sum() / 2.0)
+
+
+def warp(
+    atlas: Atlas,
+    uvs: np.ndarray,
+    triangles: np.ndarray,
+    points: np.ndarray,
+    box: tuple[int, int, int, int],
+) -> np.ndarray:
+    """The atlas region under ``triangles`` (by ``uvs``) drawn at ``points`` (target
+    pixels), over ``box`` = (x, y, w, h) target pixels. Returns (h, w, 4) float32
+    premultiplied RGBA; pixels no triangle covers are 0. Overlapping triangles: the
+    later one wins (as the source draws them in index order over itself, opaque art
+    looks the same)."""
+    x0, y0, w, h = box
+    out = np.zeros((h, w, 4), np.float32)
+    if triangles.size == 0 or w <= 0 or h <= 0:
+        return out
+    W, H = atlas.size
+    src_px = np.asarray(uvs, np.float64) * (W, H)
+    dst = np.asarray(points, np.float64) - (x0, y0)
+    # Pick the atlas level whose texel size is closest to one target pixel.
+    area_dst = _tri_area(dst, triangles)
+    ratio = np.sqrt(_tri_area(src_px, triangles) / area_dst) if area_dst > 0 else 1.0
+    k = int(max(0, np.floor(np.log2(max(ratio, 1.0)))))
+    img = atlas.level(k)
+    f = (img.shape[1] / W, img.shape[0] / H)
+    src = src_px * f
+
+    # Triangles over fully transparent atlas texels (their atlas box grown by 2 texels,
+    # past the bilinear footprint) draw nothing: skip them, and work only on the pixel
+    # rectangle the others cover. The result is the same, much faster for big meshes
+    # around small art.
+    sat = atlas.coverage_table(k)
+    th, tw = img.shape[:2]
+    st = src[triangles]  # (T, 3, 2) atlas pixels
+    lo = np.clip(np.floor(st.min(axis=1)).astype(np.int64) - 2, 0, [tw, th])
+    hi = np.clip(np.ceil(st.max(axis=1)).astype(np.int64) + 3, 0, [tw, th])
+    inked = (sat[hi[:, 1], hi[:, 0]] - sat[lo[:, 1], hi[:, 0]] - sat[hi[:, 1], lo[:, 0]] + sat[lo[:, 1], lo[:, 0]]) > 0
+    if not inked.any():
+        return out
+    # Rasterise triangle ids (id + 1, 0 = empty); OpenCV puts pixel centres at integers.
+    ids = np.zeros((h, w), np.int32)
+    fix = np.round((dst - 0.5) * (1 << _SHIFT)).astype(np.int32)
+    for t in np.nonzero(inked)[0]:
+        cv2.fillConvexPoly(ids, fix[triangles[t]], int(t) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    rows, cols = np.nonzero(ids.any(axis=1))[0], np.nonzero(ids.any(axis=0))[0]
+    if rows.size == 0:
+        return out
+    r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    # Per triangle the affine map target pixel centre (x + .5, y + .5) -> atlas pixel in
+    # cv2.remap's frame (texel centres at integers); row 0 sends empty pixels off-atlas.
+    a, b, c = dst[triangles[:, 0]], dst[triangles[:, 1]], dst[triangles[:, 2]]
+    m = np.stack([b - a, c - a], axis=-1)  # (T, 2, 2): columns e1, e2
+    det = m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+    ok = np.abs(det) > 1e-12
+    inv = np.zeros_like(m)
+    inv[ok, 0, 0] = m[ok, 1, 1] / det[ok]
+    inv[ok, 1, 1] = m[ok, 0, 0] / det[ok]
+    inv[ok, 0, 1] = -m[ok, 0, 1] / det[ok]
+    inv[ok, 1, 0] = -m[ok, 1, 0] / det[ok]
+    sa, sb, sc = src[triangles[:, 0]], src[triangles[:, 1]], src[triangles[:, 2]]
+    s_m = np.stack([sb - sa, sc - sa], axis=-1)  # (T, 2, 2)
+    lin = s_m @ inv  # src = sa + lin @ (p - a)
+    off = sa - np.einsum("tij,tj->ti", lin, a - 0.5) - 0.5
+    table = np.zeros((triangles.shape[0] + 1, 6), np.float32)
+    table[0] = (0, 0, -10, 0, 0, -10)
+    table[1:, 0:2], table[1:, 2] = lin[:, 0], off[:, 0]
+    table[1:, 3:5], table[1:, 5] = lin[:, 1], off[:, 1]
+    table[1:][~ok] = table[0]
+    coef = table[ids[r0:r1, c0:c1]]  # (h', w', 6)
+    xs = np.arange(c0, c1, dtype=np.float32)[None, :]
+    ys = np.arange(r0, r1, dtype=np.float32)[:, None]
+    mapx = coef[..., 0] * xs + coef[..., 1] * ys + coef[..., 2]
+    mapy = coef[..., 3] * xs + coef[..., 4] * ys + coef[..., 5]
+    out[r0:r1, c0:c1] = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return out
+
+
+def unpremultiply(prem: np.ndarray) -> np.ndarray:
+    """(h, w, 4) float premultiplied in [0, 1] -> uint8 straight alpha."""
+    res = np.zeros(prem.shape, np.uint8)
+    ink = prem[..., 3] > 0
+    rows, cols = np.nonzero(ink.any(axis=1))[0], np.nonzero(ink.any(axis=0))[0]
+    if rows.size == 0:
+        return res
+    sub = prem[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
+    a = sub[..., 3:4]
+    out = np.empty(sub.shape, np.float32)
+    np.divide(sub[..., :3], np.maximum(a, 1e-6), out=out[..., :3])
+    out[..., :3] *= a > 1e-6
+    out[..., 3:4] = a
+    out *= 255.0
+    np.clip(out, 0.0, 255.0, out=out)
+    res[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1] = np.rint(out).astype(np.uint8)
+    return res
+
+
+def over(dst: np.ndarray, src: np.ndarray, blend: str = "normal") -> None:
+    """Composite premultiplied ``src`` onto premultiplied ``dst`` in place, with the
+    Cubism blend equations: normal = "over"; additive: rgb += src.rgb, alpha kept;
+    multiply: rgb = src.rgb * dst.rgb + dst.rgb * (1 - src.a), alpha kept; any other
+    (the Cubism 5.3 types, kept as names only) as normal."""
+    if blend == "additive":
+        dst[..., :3] = np.minimum(dst[..., :3] + src[..., :3], 1.0)
+    elif blend == "multiply":
+        dst[..., :3] = src[..., :3] * dst[..., :3] + dst[..., :3] * (1.0 - src[..., 3:4])
+    else:
+        dst *= 1.0 - src[..., 3:4]
+        dst += src

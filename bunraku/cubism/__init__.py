@@ -1,0 +1,1 @@
+"""The official Live2D Cubism Core (ctypes binding) and renderer (offscreen, through live2d-py)."""

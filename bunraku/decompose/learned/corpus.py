@@ -1,0 +1,188 @@
+"""Training and evaluation data for the learned decomposer, from real rigs.
+
+Every imported Live2D model, posed and rendered, is an illustration whose layers are
+known. From a rig at a pose this module makes:
+
+- ``render_pair``: the illustration (RGBA, transparent background) and a per-pixel
+  label map of the visible taxonomy subclass (``BACKGROUND`` where no layer is), both
+  at the same size. Labels come from a second render of the rig whose textures are
+  replaced by one flat palette colour per subclass with binarised alpha (alpha >= 0.5),
+  decoded by nearest palette colour; anti-aliased edges between two labels may decode
+  to either.
+- ``gt_stack``: the ground-truth ordered stack for Live2D-Bench: drawables merged by
+  the model's parts (``Layer.part``) into one RGBA layer each (each part rendered
+  alone at the pose), ordered by the mean draw position of its drawables at that pose.
+
+Licences (``../shared/data/README.md``): only Live2D original characters may train a
+shipped model; ``CHARACTERS`` lists each sample folder's character group (all files of
+a character on one side of any split) and whether it is an original.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from bunraku.decompose.crop import crop_to_alpha
+from bunraku.decompose.stack import LayerStack, StackLayer
+from bunraku.rig.model import Rig
+from bunraku.rig.taxonomy import SUBCLASS_IDS
+
+BACKGROUND = len(SUBCLASS_IDS)  # label of non-character pixels
+N_LABELS = BACKGROUND + 1
+
+# sample folder -> (character group, Live2D original character?)
+CHARACTERS: dict[str, tuple[str, bool]] = {
+    "Epsilon": ("epsilon", True), "Gantzert_Felixander": ("gantzert", True),
+    "Haru": ("haru", True), "haru2": ("haru", True), "Hiyori": ("hiyori", True),
+    "Kei": ("kei", True), "Mao": ("mao", True), "Mao_sdk4": ("mao", True),
+    "Mark": ("mark", True), "Rice": ("rice", True), "Wanko": ("wanko", True),
+    "wanko_touch": ("wanko", True), "chitose": ("chitose", True), "haruto": ("haruto", True),
+    "hibiki": ("hibiki", True), "hijiki": ("hijiki", True), "tororo": ("hijiki", True),
+    "izumi": ("izumi", True), "koharu": ("koharu", True), "nito": ("nito", True),
+    "shizuku": ("shizuku", True), "simple": ("simple", True), "tsumiki": ("tsumiki", True),
+    "Natori": ("natori", False), "Ren": ("ren", False), "Unitychan": ("unitychan", False),
+}
+# Held out by character group (chosen before any training: a spread of full-body,
+# upper-body, male, female and chibi rigs).
+HELD_OUT_GROUPS = ("hiyori", "haruto", "koharu", "rice")
+
+
+def _palette() -> np.ndarray:
+    """(N_LABELS, 3) float colours, 85 apart per channel step; background is unused."""
+    i = np.arange(N_LABELS)
+    return np.stack([i % 4, (i // 4) % 4, i // 16], axis=1).astype(np.float64) * 85.0
+
+
+PALETTE = _palette()
+
+
+@dataclasses.dataclass
+class CorpusRig:
+    name: str  # model file stem
+    folder: str  # sample folder (a key of CHARACTERS)
+    group: str
+    original: bool
+    rig: Rig
+
+
+def import_samples(samples_dir: Path, cache_dir: Path, max_size: int = 512,
+                   progress=None) -> list[CorpusRig]:
+    """Every ``*.model3.json`` under ``samples_dir`` whose folder is in ``CHARACTERS``,
+    imported with ``bunraku.corpus`` (cached as bundles in ``cache_dir``)."""
+    from bunraku.corpus import find_models, load_source
+    from bunraku.corpus.convert import to_rig
+    from bunraku.rig.bundle import load, save
+
+    out = []
+    models = [m for m in find_models(samples_dir) if m.name.endswith(".model3.json")]
+    for m in models:
+        folder = m.relative_to(samples_dir).parts[0]
+        if folder not in CHARACTERS:
+            continue
+        group, original = CHARACTERS[folder]
+        name = m.name[: -len(".model3.json")]
+        bundle = cache_dir / f"{folder}__{name}.bunraku"
+        if bundle.is_dir():
+            rig = load(bundle)
+        else:
+            rig, _ = to_rig(load_source(m), max_size=max_size)
+            save(rig, bundle, overwrite=True)
+        out.append(CorpusRig(name, folder, group, original, rig))
+        if progress is not None:
+            progress(name)
+    return out
+
+
+def random_pose(rig: Rig, rng: np.random.Generator, p_move: float = 0.7) -> dict[str, float]:
+    """Each parameter uniform in its range with probability ``p_move``, else default."""
+    return {p.id: float(rng.uniform(p.min, p.max)) if rng.random() < p_move else float(p.default)
+            for p in rig.parameters}
+
+
+def label_rig(rig: Rig) -> Rig:
+    """``rig`` with every texture a flat palette colour of its subclass, alpha binarised."""
+    index = {s: i for i, s in enumerate(SUBCLASS_IDS)}
+    layers = []
+    for l in rig.layers:
+        t = np.zeros_like(l.texture)
+        t[..., :3] = PALETTE[index[l.cls]].astype(np.uint8)
+        t[..., 3] = np.where(l.texture[..., 3] >= 128, 255, 0)
+        layers.append(dataclasses.replace(l, texture=t))
+    return dataclasses.replace(rig, layers=layers)
+
+
+def decode_labels(premultiplied: np.ndarray) -> np.ndarray:
+    """A premultiplied label render (H, W, 4) float in [0, 1] -> (H, W) uint8 labels."""
+    a = premultiplied[..., 3]
+    colour = premultiplied[..., :3] * 255.0 / np.maximum(a, 1e-6)[..., None]
+    d = ((colour[..., None, :] - PALETTE[None, None, :BACKGROUND]) ** 2).sum(axis=-1)
+    labels = d.argmin(axis=-1).astype(np.uint8)
+    labels[a < 0.5] = BACKGROUND
+    return labels
+
+
+class PairRenderer:
+    """Renders (illustration, labels) pairs of one rig at many poses."""
+
+    def __init__(self, rig: Rig, size: int):
+        from bunraku.render import Renderer
+
+        self.image = Renderer(rig, size)
+        self.labels = Renderer(label_rig(rig), size)
+
+    def __call__(self, values: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W, 4) uint8 straight-alpha image and (H, W) uint8 labels."""
+        return self.image.render(values), decode_labels(self.labels.render_premultiplied(values))
+
+    def release(self) -> None:
+        self.image.release()
+        self.labels.release()
+
+
+def _subrig(rig: Rig, keep: list[int]) -> Rig:
+    ids = {rig.layers[i].id for i in keep}
+    # Absolute draw-order tracks refer to the full rig's indices: dropped in a part
+    # rendered alone (its drawables keep their rest order among themselves).
+    tracks = [dataclasses.replace(t, draw_order=None) for t in rig.tracks if t.layer in ids]
+    return dataclasses.replace(rig, layers=[rig.layers[i] for i in keep], tracks=tracks)
+
+
+def gt_stack(rig: Rig, values: dict[str, float], size: int) -> LayerStack:
+    """Ground-truth stack at a pose: one layer per part (drawables merged), back to
+    front by mean draw position; ``cls`` the most common subclass of its drawables
+    (by texture area). Canvas: the render size (longest side ``size``)."""
+    from bunraku.render import Renderer
+    from bunraku.render.gl import output_size
+    from bunraku.rig.pose import pose
+
+    w, h = output_size(rig, size)
+    p = pose(rig, values)
+    position = np.empty(len(rig.layers))
+    position[p.order] = np.arange(len(rig.layers))
+    parts: dict[str, list[int]] = {}
+    for i, l in enumerate(rig.layers):
+        parts.setdefault(l.part or l.id, []).append(i)
+    entries = []
+    for part, idx in parts.items():
+        if all(p.opacity[i] <= 0 for i in idx):
+            continue
+        r = Renderer(_subrig(rig, idx), size)
+        try:
+            img = r.render(values)
+        finally:
+            r.release()
+        cropped = crop_to_alpha(img)
+        if cropped is None:
+            continue
+        area: dict[str, float] = {}
+        for i in idx:
+            area[rig.layers[i].cls] = area.get(rig.layers[i].cls, 0.0) + float(
+                (rig.layers[i].texture[..., 3] > 0).sum())
+        cls = max(sorted(area), key=area.get)
+        entries.append((float(position[idx].mean()), part, cls, cropped))
+    entries.sort(key=lambda e: (e[0], e[1]))
+    layers = [StackLayer(part, cls, tex, box) for _, part, cls, (tex, box) in entries]
+    return LayerStack(w, h, layers, source="ground truth")

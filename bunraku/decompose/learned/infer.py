@@ -1,0 +1,184 @@
+"""The learned CPU decomposer: segmentation network -> ordered, completed RGBA layers.
+
+1. Gate (``gate``): the character's alpha and colour; a uniform background becomes a
+   static layer.
+2. Segment: the character's square alpha box at the network's input size; logits
+   upsampled (bilinear) back to canvas pixels; argmax over the 32 subclasses.
+3. Clean and split: connected components of each subclass smaller than
+   ``MIN_AREA`` of the character (or ``MIN_PX``) take the label of the nearest kept
+   pixel; one layer per subclass, except unpaired detachable parts (``SPLIT_BY_SIDE``:
+   tails, ornaments, accessories) whose components split into a left and a right layer
+   about the character's centre.
+4. Order: by the subclass's mean draw position in the training rigs (``meta
+   ["draw_order"]``), ties by x.
+5. Completion (``complete=True``): each layer continues behind the layers in front of
+   it, within its convex hull (per component) and ``EXTEND_PX`` around its edge; the
+   hidden pixels are filled by ``fill.pull_push`` from its visible ones. Without it the
+   layers are the visible cut (the "segmentation without inpainting" baseline).
+6. Soft edges: the gate's soft silhouette alpha; internal edges feathered by a Gaussian
+   (``FEATHER_SIGMA``) where a layer behind continues under them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy import ndimage
+
+from bunraku.decompose.base import Decomposer
+from bunraku.decompose.crop import crop_to_alpha
+from bunraku.decompose.fill import pull_push
+from bunraku.decompose.gate import gate
+from bunraku.decompose.learned.dataset import fit_box, to_input
+from bunraku.decompose.learned.net import make_input
+from bunraku.decompose.learned.weights import WEIGHTS_NAME, load_weights
+from bunraku.decompose.single import background_layer, rgba_of
+from bunraku.decompose.stack import LayerStack, StackLayer
+from bunraku.errors import UserError
+
+MIN_AREA = 0.002
+MIN_PX = 24
+EXTEND_PX = 2
+FEATHER_SIGMA = 0.7
+SPLIT_BY_SIDE = ("hair/tail", "head_accessory/ornament", "torso/accessory")
+
+
+def shipped_weights() -> Path | None:
+    p = Path(__file__).with_name("weights") / WEIGHTS_NAME
+    return p if p.is_file() else None
+
+
+class LearnedDecomposer(Decomposer):
+    name = "learned-segnet"
+
+    def __init__(self, net, meta: dict, complete: bool = True):
+        self.net, self.meta, self.complete = net, meta, complete
+        self.labels: list[str] = meta["labels"]
+        self.order = meta["draw_order"]
+        if not complete:
+            self.name = "learned-segnet-nocompletion"
+
+    @classmethod
+    def load(cls, path: Path | None = None, complete: bool = True) -> "LearnedDecomposer":
+        path = path or shipped_weights()
+        if path is None:
+            raise UserError("learned decomposer: no weights file shipped or given")
+        net, meta = load_weights(path)
+        return cls(net, meta, complete)
+
+    def segment(self, colour: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+        """(H, W) int label indices into ``self.labels`` (-1 off the character)."""
+        h, w = alpha.shape
+        box = fit_box(alpha)
+        rgba = rgba_of(colour, alpha)
+        x = torch.from_numpy(to_input(rgba, box, self.meta["input"])[None])
+        with torch.inference_mode():
+            logits = self.net(make_input(x))
+        bx, by, bs, _ = box
+        # Upsample only the part of the box inside the canvas.
+        x0, y0, x1, y1 = max(bx, 0), max(by, 0), min(bx + bs, w), min(by + bs, h)
+        up = F.interpolate(logits, size=(bs, bs), mode="bilinear", align_corners=False)[0]
+        labels = np.full((h, w), -1, np.int64)
+        labels[y0:y1, x0:x1] = up[:, y0 - by:y1 - by, x0 - bx:x1 - bx].argmax(0).numpy()
+        labels[alpha <= 0] = -1
+        return labels
+
+    def _clean(self, labels: np.ndarray) -> np.ndarray:
+        char = labels >= 0
+        min_px = max(MIN_PX, int(MIN_AREA * char.sum()))
+        keep = np.zeros_like(char)
+        for c in np.unique(labels[char]):
+            comp, n = ndimage.label(labels == c, structure=np.ones((3, 3)))
+            sizes = np.bincount(comp.ravel())
+            big = np.flatnonzero(sizes >= min_px)
+            big = big[big > 0]
+            keep |= np.isin(comp, big)
+        if not keep.any():
+            return labels
+        _, (iy, ix) = ndimage.distance_transform_edt(~keep, return_indices=True)
+        out = labels[iy, ix]
+        out[~char] = -1
+        return out
+
+    def _split(self, labels: np.ndarray) -> list[tuple[str, np.ndarray]]:
+        char = labels >= 0
+        cx = np.nonzero(char)[1].mean()
+        parts = []
+        for c in np.unique(labels[char]):
+            sub = self.labels[c]
+            mask = labels == c
+            if sub in SPLIT_BY_SIDE:
+                comp, n = ndimage.label(mask, structure=np.ones((3, 3)))
+                centres = ndimage.center_of_mass(mask, comp, range(1, n + 1))
+                # character's left is on the viewer's right
+                left = np.isin(comp, [i + 1 for i, (_, x) in enumerate(centres) if x >= cx])
+                right = mask & ~left
+                parts += [(f"{sub} L", left)] if left.any() else []
+                parts += [(f"{sub} R", right)] if right.any() else []
+            else:
+                parts.append((sub, mask))
+        parts.sort(key=lambda p: (self.order[p[0].split(" ")[0]], np.nonzero(p[1])[1].mean()))
+        return parts
+
+    def decompose(self, image: np.ndarray) -> LayerStack:
+        h, w = image.shape[:2]
+        g = gate(image)
+        if not (g.alpha > 0).any():
+            raise UserError("image: no character found (fully transparent or one colour)")
+        labels = self._clean(self.segment(g.colour, g.alpha))
+        parts = self._split(labels)
+        layers = [l for l in [background_layer(g)] if l is not None]
+        masks = [m for _, m in parts]
+        front = np.zeros((h, w), bool)
+        fronts = []
+        for m in reversed(masks):
+            fronts.append(front.copy())
+            front |= m
+        fronts.reverse()
+        below = np.zeros((h, w), bool)
+        colour = g.colour.astype(np.float64)
+        for (name, visible), in_front in zip(parts, fronts):
+            ext = visible.copy()
+            if self.complete:
+                ext |= _hull(visible) & in_front
+                k = 2 * EXTEND_PX + 1
+                ext |= (cv2.dilate(visible.astype(np.uint8), np.ones((k, k), np.uint8)) > 0) & in_front
+            alpha = np.where(visible, g.alpha, np.where(ext, 1.0, 0.0))
+            if self.complete:
+                soft = cv2.GaussianBlur(ext.astype(np.float64), (0, 0), FEATHER_SIGMA)
+                alpha = np.where(below & ext, alpha * np.minimum(soft, 1.0), alpha)
+            rgb = _fill(colour, visible, ext)
+            cropped = crop_to_alpha(rgba_of(rgb, alpha))
+            below |= ext
+            if cropped is None:
+                continue
+            sub = name.split(" ")[0]
+            layers.append(StackLayer(name, sub, *cropped))
+        return LayerStack(w, h, layers, source=self.name, notes=list(g.notes))
+
+
+def _hull(mask: np.ndarray) -> np.ndarray:
+    """The union of the convex hulls of ``mask``'s connected components."""
+    out = np.zeros(mask.shape, np.uint8)
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    for c in contours:
+        cv2.fillConvexPoly(out, cv2.convexHull(c), 1)
+    return out > 0
+
+
+def _fill(colour: np.ndarray, visible: np.ndarray, ext: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8: ``colour`` on ``visible``, pull-push filled on ``ext`` only."""
+    out = np.zeros(colour.shape, np.uint8)
+    hidden = ext & ~visible
+    out[visible] = colour[visible].astype(np.uint8)
+    if hidden.any():
+        ys, xs = np.nonzero(ext)
+        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        region = pull_push(colour[y0:y1, x0:x1], visible[y0:y1, x0:x1])
+        hid = hidden[y0:y1, x0:x1]
+        out[y0:y1, x0:x1][hid] = np.round(region[hid]).clip(0, 255).astype(np.uint8)
+    return out

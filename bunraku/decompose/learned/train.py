@@ -1,0 +1,161 @@
+"""Training the segmentation network on renders of real rigs (CPU, minutes).
+
+    python -m bunraku.decompose.learned.train \\
+        --samples ../shared/data/live2d-samples/cubism3 --cache /tmp/bunraku-decomp \\
+        -o OUT.safetensors [--steps N --seed S --lr LR --init WEIGHTS]
+
+(the shipped weights came from two such runs: ``weights/MODEL_CARD.md``).
+
+Trains only on Live2D original characters outside ``corpus.HELD_OUT_GROUPS``.
+Augmentation per batch: left-right mirror (labels mirrored: ``_l`` <-> ``_r``), colour
+replacement (random channel permutation and per-channel gain), the box jitter of
+``dataset``. Loss: cross-entropy over character pixels, class weights 1/sqrt(frequency)
+normalised to mean 1 and clipped to [0.2, 5]."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from bunraku.decompose.learned.corpus import BACKGROUND, HELD_OUT_GROUPS, CorpusRig, import_samples
+from bunraku.decompose.learned.dataset import INPUT, RENDER, build_samples
+from bunraku.decompose.learned.net import IN_CHANNELS, WIDTHS, SegNet, make_input
+from bunraku.decompose.learned.weights import save_weights
+from bunraku.rig.taxonomy import SUBCLASS_IDS, mirror_subclass
+
+MIRROR = torch.tensor([SUBCLASS_IDS.index(mirror_subclass(s)) for s in SUBCLASS_IDS] + [BACKGROUND])
+
+
+def augment(x: torch.Tensor, y: torch.Tensor, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mirror half the batch; recolour it (channel permutation for a third, gains for all)."""
+    x, y = x.clone(), y.clone()
+    flip = torch.rand(x.shape[0], generator=g) < 0.5
+    x[flip] = x[flip].flip(2)
+    y[flip] = MIRROR[y[flip].flip(2).long()].to(y.dtype)
+    rgb = x[..., :3].float()
+    for i in range(x.shape[0]):
+        if torch.rand(1, generator=g) < 1 / 3:
+            rgb[i] = rgb[i][..., torch.randperm(3, generator=g)]
+        gain = 0.75 + 0.5 * torch.rand(3, generator=g)
+        rgb[i] = rgb[i] * gain
+    x[..., :3] = rgb.clamp(0, 255).round().to(torch.uint8)
+    return x, y
+
+
+def draw_order_table(rigs: list[CorpusRig]) -> dict[str, float]:
+    """Mean rest draw position (0 back .. 1 front) of each subclass over ``rigs``;
+    subclasses never seen get the mean of their class, else 0.5."""
+    pos: dict[str, list[float]] = {}
+    for cr in rigs:
+        n = len(cr.rig.layers)
+        for i, l in enumerate(cr.rig.layers):
+            pos.setdefault(l.cls, []).append(i / max(n - 1, 1))
+    table = {s: float(np.mean(v)) for s, v in pos.items()}
+    for s in SUBCLASS_IDS:
+        if s not in table:
+            same = [v for k, v in table.items() if k.split("/")[0] == s.split("/")[0]]
+            table[s] = float(np.mean(same)) if same else 0.5
+    return {s: table[s] for s in SUBCLASS_IDS}
+
+
+def class_weights(y: np.ndarray) -> torch.Tensor:
+    counts = np.bincount(y[y != BACKGROUND].ravel(), minlength=len(SUBCLASS_IDS)).astype(np.float64)
+    w = 1.0 / np.sqrt(np.maximum(counts, 1.0))
+    w = w / w[counts > 0].mean()
+    w[counts == 0] = 1.0
+    return torch.tensor(np.clip(w, 0.2, 5.0), dtype=torch.float32)
+
+
+def train(x: np.ndarray, y: np.ndarray, steps: int, batch: int, lr: float, seed: int,
+          log_path: Path | None = None, init: Path | None = None) -> SegNet:
+    """``init``: weights to start from (a second, warm-started run)."""
+    torch.manual_seed(seed)
+    g = torch.Generator().manual_seed(seed)
+    if init is not None:
+        from bunraku.decompose.learned.weights import load_weights
+        net, _ = load_weights(init)
+    else:
+        net = SegNet(len(SUBCLASS_IDS), IN_CHANNELS, WIDTHS)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
+    weights = class_weights(y)
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    rows = []
+    net.train()
+    bar = tqdm(range(steps), desc="train segnet", unit="step")
+    for step in bar:
+        idx = torch.randint(0, xt.shape[0], (batch,), generator=g)
+        xb, yb = augment(xt[idx], yt[idx], g)
+        target = yb.long()
+        target[target == BACKGROUND] = -100
+        loss = F.cross_entropy(net(make_input(xb)), target, weight=weights, ignore_index=-100)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        rows.append((step, float(loss)))
+        bar.set_postfix(loss=f"{float(loss):.3f}")
+    if log_path is not None:
+        with open(log_path, "w", newline="") as f:
+            csv.writer(f).writerows([("step", "loss"), *rows])
+    net.eval()
+    return net
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--samples", required=True, type=Path, help="live2d-samples/cubism3 folder")
+    ap.add_argument("--cache", required=True, type=Path, help="folder for imported bundles and samples")
+    ap.add_argument("-o", "--output", required=True, type=Path, help="weights file (.safetensors)")
+    ap.add_argument("--poses", type=int, default=16, help="poses per rig (first = rest)")
+    ap.add_argument("--steps", type=int, default=240)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--init", type=Path, default=None, help="warm-start from these weights")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    t0 = time.perf_counter()
+    args.cache.mkdir(parents=True, exist_ok=True)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    rigs = import_samples(args.samples, args.cache / "bundles",
+                          progress=lambda n: print(f"imported {n}", file=sys.stderr))
+    train_rigs = [r for r in rigs if r.original and r.group not in HELD_OUT_GROUPS]
+    data = args.cache / f"samples-p{args.poses}-s{args.seed}.npz"
+    if data.is_file():
+        z = np.load(data)
+        x, y = z["X"], z["Y"]
+    else:
+        x, y, groups = build_samples(train_rigs, args.poses, args.seed,
+                                     progress=lambda n: print(f"rendered {n}", file=sys.stderr))
+        np.savez(data, X=x, Y=y, G=np.array(groups))
+    t_data = time.perf_counter() - t0
+    net = train(x, y, args.steps, args.batch, args.lr, args.seed,
+                args.output.with_suffix(".csv"), args.init)
+    meta = {
+        "labels": list(SUBCLASS_IDS), "input": INPUT, "render": RENDER,
+        "draw_order": draw_order_table(train_rigs),
+        "trained_on": sorted({f"{r.folder}/{r.name}" for r in train_rigs}),
+        "held_out_groups": list(HELD_OUT_GROUPS),
+        "samples": int(x.shape[0]), "steps": args.steps, "batch": args.batch, "lr": args.lr,
+        "seed": args.seed, "poses": args.poses,
+        "init": None if args.init is None else args.init.name,
+        "data_seconds": round(t_data, 1), "train_seconds": round(time.perf_counter() - t0 - t_data, 1),
+    }
+    save_weights(net, meta, args.output)
+    print(json.dumps({k: v for k, v in meta.items() if k not in ("draw_order", "trained_on")}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

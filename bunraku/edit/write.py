@@ -1,0 +1,59 @@
+"""Writing an edited bundle: new PNGs for the edited layers only, everything else kept,
+verified against the source before anything lands at the output path."""
+
+from __future__ import annotations
+
+import hashlib
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from bunraku.edit.verify import VerifyReport, verify_edit
+from bunraku.rig import Rig
+from bunraku.rig.bundle import BUFFER_NAME, RIG_JSON, encode_png, rig_to_files, texture_paths, write_tree_atomic
+
+
+def edited_texture_path(index: int, png: bytes) -> str:
+    """A new bundle-relative name for layer ``index``'s edited texture; the content hash
+    in it makes viewers that cache by URL fetch the new image."""
+    return f"textures/{index:04d}-{hashlib.sha256(png).hexdigest()[:12]}.png"
+
+
+def edited_files(source: Path | str, rig: Rig, textures: dict[int, np.ndarray]) -> dict[str, bytes]:
+    """{bundle-relative path: bytes} of ``rig`` (loaded from bundle ``source``) with the
+    layers in ``textures`` (index -> new RGBA) re-textured. Untouched layers keep their
+    source PNG files byte for byte; other files of the source bundle are carried over."""
+    source = Path(source)
+    old_paths = texture_paths(source)
+    layers = list(rig.layers)
+    paths = list(old_paths)
+    pngs: dict[str, bytes] = {}
+    for i, tex in textures.items():
+        layers[i] = replace(layers[i], texture=tex)
+        png = encode_png(tex)
+        paths[i] = edited_texture_path(i, png)
+        pngs[paths[i]] = png
+    new_rig = Rig(rig.canvas, layers, rig.parameters, rig.tracks, rig.meta)
+    files = rig_to_files(new_rig, texture_paths=paths)
+    for i, p in enumerate(paths):
+        files[p] = pngs[p] if p in pngs else (source / p).read_bytes()
+    referenced = set(paths) | {RIG_JSON, BUFFER_NAME}
+    for f in sorted(source.rglob("*")):
+        rel = f.relative_to(source).as_posix()
+        if f.is_file() and rel not in referenced and rel not in old_paths:
+            files[rel] = f.read_bytes()
+    return files
+
+
+def write_verified(source: Path | str, files: dict[str, bytes], out: Path | str,
+                   edited_layers: set[str], overwrite: bool = False, source_rig: Rig | None = None) -> VerifyReport:
+    """Stage ``files`` in a temporary bundle, verify it against ``source`` (``source_rig``:
+    the same, already loaded; :func:`bunraku.edit.verify.verify_edit`), and only then
+    write it to ``out`` atomically."""
+    with tempfile.TemporaryDirectory(prefix="bunraku-edit-") as tmp:
+        staged = write_tree_atomic(files, Path(tmp) / "staged.bunraku")
+        report = verify_edit(source, staged, edited_layers, source_rig)
+    write_tree_atomic(files, out, overwrite=overwrite)
+    return report

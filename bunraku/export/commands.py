@@ -1,0 +1,82 @@
+"""``bunraku export BUNDLE --to cubism|inochi2d|psd -o OUT_DIR``."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from bunraku.cliutil import load_bundle
+from bunraku.errors import UserError
+
+FORMATS = ("cubism", "inochi2d", "psd")
+
+
+def _name(bundle: str, given: str | None) -> str:
+    from bunraku.export.cubism import model_name
+
+    stem = Path(bundle.rstrip("/")).name
+    return model_name(given or (stem[: -len(".bunraku")] if stem.endswith(".bunraku") else stem))
+
+
+def _export(args) -> int:
+    rig = load_bundle(args.bundle)
+    name = _name(args.bundle, args.name)
+    out = Path(args.output)
+    t0 = time.perf_counter()
+    if args.to == "cubism":
+        from bunraku.cubism.core import CubismModel
+        from bunraku.export.cubism import export_cubism
+
+        res = export_cubism(rig, out, name=name, force=args.force, max_atlases=args.max_atlases)
+        for w in res.warnings:
+            print(f"bunraku: warning: {w}", file=sys.stderr)
+        model = CubismModel.from_file(out / res.moc3)
+        print(f"wrote {out}/ ({sum(res.files.values()) / 1e6:.2f} MB, {len(res.files)} files) "
+              f"in {time.perf_counter() - t0:.2f} s; official Cubism Core: moc3 version "
+              f"{model.moc_version}, {model.drawable_count} drawables, {len(model.parameter_ids)} parameters")
+        print(f"  load {out / res.model3} in VTube Studio or any Cubism SDK")
+        if args.verify:
+            from bunraku.export.verify import verify
+
+            rep = verify(rig, (out / res.moc3).read_bytes(), n_random=args.verify)
+            for label, c in (("rest", rep.rest), ("keys", rep.keys), (f"random x{args.verify}", rep.random)):
+                print(f"  Core vs bunraku pose, {label}: max vertex error {c.max_px:.4f} px, "
+                      f"max opacity error {c.max_opacity:.4f}, order mismatches {c.order_mismatches}/{c.poses}")
+        return 0
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: exists and is not a folder")
+    if args.to == "inochi2d":
+        from bunraku.export.inochi2d import export_inochi2d
+
+        path = export_inochi2d(rig, out / f"{name}.inp", force=args.force, name=name)
+    else:
+        from bunraku.export.psd import export_psd
+
+        path = export_psd(rig, out / f"{name}.psd", force=args.force)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) in {time.perf_counter() - t0:.2f} s")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="export a rig bundle to Cubism (.moc3 + model3.json), Inochi2D (.inp) or PSD",
+        description=(
+            "Export a .bunraku rig. cubism: OUT_DIR becomes a Cubism 3 model folder (.moc3 "
+            "format 1, model3/cdi3/physics3/idle motion3 JSON, power-of-two atlases) that the "
+            "official Cubism Core reproduces exactly; inochi2d: OUT_DIR/NAME.inp; psd: "
+            "OUT_DIR/NAME.psd (layered, RGBA)."
+        ),
+    )
+    p.add_argument("bundle", metavar="BUNDLE", help="a .bunraku rig bundle")
+    p.add_argument("--to", choices=FORMATS, required=True, help="target format")
+    p.add_argument("-o", "--output", metavar="OUT_DIR", required=True, help="output folder")
+    p.add_argument("--name", help="model / file name (default: the bundle's name)")
+    p.add_argument("--force", action="store_true", help="replace existing output")
+    p.add_argument("--max-atlases", type=int, default=8, metavar="N",
+                   help="cubism: most 4096x4096 texture atlases allowed (default 8)")
+    p.add_argument("--verify", type=int, nargs="?", const=200, default=0, metavar="N",
+                   help="cubism: compare the official Core with bunraku's pose at rest, every "
+                        "key and N random poses (default 200) and print the errors")
+    p.set_defaults(func=_export)

@@ -1,0 +1,1 @@
+"""Stage 2 training data, loop and evaluation (the paper's protocol)."""

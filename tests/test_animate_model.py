@@ -1,0 +1,178 @@
+"""The Stage 2 transformer: sizes, masks, equivariance, loss, checkpoints, appearance."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from bunraku.animate.checkpoint import load, save, warm_start
+from bunraku.animate.model import (
+    AMPLITUDE_FLOOR, KeyposeTransformer, ModelConfig, count_parameters, displacement,
+    layer_slot, stage2_loss,
+)
+from bunraku.errors import UserError
+from bunraku.rig.parameters import VOCAB_8, VOCAB_24
+
+TINY = ModelConfig(d_model=32, n_blocks=2, n_heads=4, appearance_dim=8, layer_slots=6)
+
+
+def _inputs(layer_sizes, seed=0, A=8):
+    g = torch.Generator().manual_seed(seed)
+    T = sum(layer_sizes)
+    v = torch.rand(1, T, 2, generator=g) * 2 - 1
+    tl = torch.cat([torch.full((n,), i) for i, n in enumerate(layer_sizes)])[None]
+    valid = torch.ones(1, T, dtype=torch.bool)
+    feats = torch.randn(1, len(layer_sizes), A, generator=g)
+    return v, tl, valid, torch.tensor([len(layer_sizes)]), feats, torch.tensor([2]), torch.tensor([0.5])
+
+
+def test_paper_sizes_are_the_default():
+    assert count_parameters(KeyposeTransformer()) == 5_145_347
+    two = dataclasses.replace(ModelConfig(), head_layers=2)
+    assert count_parameters(KeyposeTransformer(two)) == 5_013_763
+    assert ModelConfig().d_model == 256 and ModelConfig().n_blocks == 6 and ModelConfig().n_heads == 4
+
+
+def test_token_permutation_equivariance():
+    torch.manual_seed(0)
+    m = KeyposeTransformer(TINY).eval()
+    args = _inputs([5, 7, 4])
+    perm = torch.randperm(16)
+    with torch.no_grad():
+        u, s = m(*args)
+        pargs = (args[0][:, perm], args[1][:, perm], args[2][:, perm], *args[3:])
+        pu, ps = m(*pargs)
+    torch.testing.assert_close(pu, u[:, perm], atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(ps, s[:, perm], atol=1e-5, rtol=1e-4)
+
+
+def test_per_layer_mask_isolates_layers_and_joint_does_not():
+    torch.manual_seed(0)
+    joint = KeyposeTransformer(TINY).eval()
+    per = KeyposeTransformer(dataclasses.replace(TINY, per_layer=True)).eval()
+    per.load_state_dict(joint.state_dict())
+    args = list(_inputs([6, 6]))
+    moved = list(args)
+    moved[0] = args[0].clone()
+    moved[0][:, 6:] += 0.3  # move only layer 1
+    with torch.no_grad():
+        for model, same in ((per, True), (joint, False)):
+            u0, _ = model(*args)
+            u1, _ = model(*moved)
+            close = torch.allclose(u0[:, :6], u1[:, :6], atol=1e-6)
+            assert close == same
+
+
+def test_padding_never_leaks_between_characters():
+    torch.manual_seed(0)
+    for cfg in (TINY, dataclasses.replace(TINY, per_layer=True)):
+        m = KeyposeTransformer(cfg).eval()
+        a = _inputs([4, 3], seed=1)
+        b = _inputs([5, 5, 2], seed=2)
+        T = 12
+        def pad(x, fill):
+            out = torch.full((1, T) + x.shape[2:], fill, dtype=x.dtype)
+            out[:, : x.shape[1]] = x
+            return out
+        feats = torch.zeros(2, 3, 8)
+        feats[0, :2], feats[1] = a[4][0], b[4][0]
+        batch = (
+            torch.cat([pad(a[0], 0.0), b[0]]), torch.cat([pad(a[1], -1), b[1]]),
+            torch.cat([pad(a[2], False), b[2]]), torch.tensor([2, 3]), feats,
+            torch.tensor([2, 2]), torch.tensor([0.5, 0.5]),
+        )
+        with torch.no_grad():
+            ua, _ = m(*a)
+            ub, _ = m(*b)
+            ubatch, _ = m(*batch)
+        torch.testing.assert_close(ubatch[0, :7], ua[0], atol=1e-5, rtol=1e-4)
+        torch.testing.assert_close(ubatch[1], ub[0], atol=1e-5, rtol=1e-4)
+
+
+def test_layer_slots_keep_relative_depth_beyond_the_table():
+    s = layer_slot(torch.arange(5), torch.tensor(5), 28)
+    assert s.tolist() == [0, 1, 2, 3, 4]
+    s = layer_slot(torch.arange(125), torch.tensor(125), 28)
+    assert s.min() == 0 and s.max() == 27 and bool((s[1:] >= s[:-1]).all())
+
+
+def test_loss_is_zero_at_the_target_and_positive_elsewhere():
+    target = torch.tensor([[[0.02, -0.01], [0.01, 0.0], [0.0, 0.0]]])
+    amp = torch.tensor([[0.02, 0.02, 0.0]])
+    valid = torch.tensor([[True, True, True]])
+    a = amp.clamp(min=AMPLITUDE_FLOOR)
+    u = (target / a[..., None]).clamp(-1, 1)
+    s = torch.log(a)
+    assert float(stage2_loss(u, s, target, amp, valid)) == pytest.approx(0.0, abs=1e-7)
+    assert float(stage2_loss(-u, s + 1, target, amp, valid)) > 0.5
+    torch.testing.assert_close(displacement(u, s)[0, :2], target[0, :2])
+    # ρ weighting keeps unit mean weight, so a uniform error costs the same.
+    assert float(stage2_loss(u, s + 1, target, amp, valid, rho=0.5)) == pytest.approx(
+        float(stage2_loss(u, s + 1, target, amp, valid)), rel=1e-5)
+
+
+def test_checkpoint_round_trip_and_strict_loading(tmp_path):
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(TINY, vocab_size=8)
+    m = KeyposeTransformer(cfg).eval()
+    save(tmp_path / "ck", m, list(VOCAB_8), "efficientnet-lite0", {"name": "ck"}, card="# card\n")
+    ck = load(tmp_path / "ck")
+    args = _inputs([3, 4])
+    with torch.no_grad():
+        torch.testing.assert_close(ck.model(*args)[0], m(*args)[0])
+    assert ck.vocab == list(VOCAB_8) and (tmp_path / "ck" / "MODEL_CARD.md").is_file()
+    with pytest.raises(UserError, match="already exists"):
+        save(tmp_path / "ck", m, list(VOCAB_8), "efficientnet-lite0")
+
+    from safetensors.torch import load_file, save_file
+
+    w = tmp_path / "ck" / "model.safetensors"
+    good = load_file(str(w))
+    save_file({**good, "parallax.weight": torch.zeros(2)}, str(w))
+    with pytest.raises(UserError, match="unused weights .'parallax.weight'"):
+        load(tmp_path / "ck")
+    save_file({k: v for k, v in good.items() if k != "f_mag.0.bias"}, str(w))
+    with pytest.raises(UserError, match="missing weights .'f_mag.0.bias'"):
+        load(tmp_path / "ck")
+    bad = dict(good)
+    bad["w_a.weight"] = torch.zeros(32, 9)
+    save_file(bad, str(w))
+    with pytest.raises(UserError, match=r"w_a.weight has shape \(32, 9\)"):
+        load(tmp_path / "ck")
+    with pytest.raises(UserError, match="not a Stage 2 checkpoint"):
+        load(tmp_path)
+
+
+def test_warm_start_copies_the_shared_rows_by_name(tmp_path):
+    torch.manual_seed(0)
+    small = KeyposeTransformer(dataclasses.replace(TINY, vocab_size=8))
+    save(tmp_path / "s", small, list(VOCAB_8), "x")
+    big = KeyposeTransformer(dataclasses.replace(TINY, vocab_size=24))
+    shared = warm_start(big, list(VOCAB_24), load(tmp_path / "s"))
+    assert shared == list(VOCAB_8)
+    torch.testing.assert_close(big.e_par.weight[:8], small.e_par.weight)
+    torch.testing.assert_close(big.blocks[0].qkv.weight, small.blocks[0].qkv.weight)
+
+
+def test_efficientnet_encoder_loads_and_caches(tmp_path):
+    from bunraku.animate.appearance import FeatureCache, get_encoder, layer_tile
+
+    enc = get_encoder()
+    assert enc.dim == 1280
+    tex = np.zeros((40, 60, 4), np.uint8)
+    tex[10:30, 5:25] = (200, 50, 50, 255)
+    tile = layer_tile(tex)
+    assert tile.shape == (128, 128, 3)
+    # The 20x20 content fills the tile (centred crop to the alpha box).
+    assert tile[64, 64, 0] == pytest.approx(200 / 255, abs=1e-3)
+    cache = FeatureCache(enc, tmp_path / "feats")
+    other = tex.copy()
+    other[10:30, 5:25] = (20, 200, 50, 255)
+    f = cache.features([tex, other])
+    assert f.shape == (2, 1280) and not np.allclose(f[0], f[1])
+    assert len(list((tmp_path / "feats").glob("*.npy"))) == 2
+    again = FeatureCache(enc, tmp_path / "feats").features([other])
+    np.testing.assert_array_equal(again[0], f[1])

@@ -1,0 +1,129 @@
+"""The learned decomposer's splitting, ordering and completion (on a fixed segmentation),
+its weights file checks, and the shipped weights on the built-in example."""
+
+from __future__ import annotations
+
+
+import numpy as np
+import pytest
+import torch
+
+from bunraku.bench.stage1 import composite, score_stage1
+from bunraku.decompose.learned.infer import LearnedDecomposer, shipped_weights
+from bunraku.decompose.learned.net import SegNet
+from bunraku.decompose.learned.net import IN_CHANNELS, WIDTHS
+from bunraku.decompose.learned.weights import load_weights, save_weights
+from bunraku.decompose.stack import LayerStack, StackLayer
+from bunraku.errors import UserError
+from bunraku.rig.taxonomy import SUBCLASS_IDS
+
+S = 64
+SKIN, IRIS, TAIL = (SUBCLASS_IDS.index(s) for s in ("face/skin", "eyes/iris_r", "hair/tail"))
+
+
+class FixedSegmentation(LearnedDecomposer):
+    """The decomposer with its network replaced by a given label map."""
+
+    def __init__(self, labels: np.ndarray, complete: bool):
+        order = {s: 0.5 for s in SUBCLASS_IDS} | {"face/skin": 0.4, "eyes/iris_r": 0.6, "hair/tail": 0.1}
+        super().__init__(None, {"labels": list(SUBCLASS_IDS), "input": 64, "draw_order": order}, complete)
+        self.fixed = labels
+
+    def segment(self, colour, alpha):
+        out = self.fixed.copy()
+        out[alpha <= 0] = -1
+        return out
+
+
+def _disk(cx, cy, r):
+    yy, xx = np.mgrid[:S, :S]
+    return (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+
+
+def _scene():
+    face, eye = _disk(32, 32, 18), _disk(26, 30, 5)
+    tail_l, tail_r = _disk(58, 50, 4) & ~face, _disk(6, 50, 4) & ~face
+    image = np.zeros((S, S, 4), np.uint8)
+    image[face] = (240, 200, 180, 255)
+    image[eye] = (30, 60, 200, 255)
+    image[tail_l | tail_r] = (90, 50, 20, 255)
+    labels = np.full((S, S), -1)
+    labels[face] = SKIN
+    labels[eye] = IRIS
+    labels[tail_l | tail_r] = TAIL
+    labels[40, 40] = IRIS  # a one-pixel speck: cleaned into the face
+    return image, labels, eye
+
+
+@pytest.mark.parametrize("complete", [True, False])
+def test_split_order_and_completion(complete):
+    image, labels, eye = _scene()
+    stack = FixedSegmentation(labels, complete).decompose(image)
+    names = [l.name for l in stack.layers]
+    # tails first (draw position 0.1), split about the centre: character's left = viewer's right
+    assert names == ["hair/tail R", "hair/tail L", "face/skin", "eyes/iris_r"]
+    tail_r, tail_l = stack.layers[0], stack.layers[1]
+    assert tail_r.box[0] < 32 < tail_l.box[0]
+    face = stack.layers[2]
+    x, y, w, h = face.box
+    centre = face.texture[30 - y, 26 - x]
+    if complete:
+        # the face continues behind the eye, filled with skin colour
+        assert centre[3] == 255 and np.abs(centre[:3].astype(int) - (240, 200, 180)).max() <= 2
+    else:
+        assert centre[3] == 0
+    # the speck went back to the face: no iris pixel at (40, 40)
+    iris = stack.layers[3]
+    ix, iy, iw, ih = iris.box
+    assert not (ix <= 40 < ix + iw and iy <= 40 < iy + ih) or iris.texture[40 - iy, 40 - ix, 3] == 0
+    # the stack recomposes the image
+    truth = LayerStack(S, S, [StackLayer("all", "face/skin", image, (0, 0, S, S))])
+    s = score_stage1(stack, truth)
+    assert s.psnr > 30 and s.iou_full > 0.97
+
+
+def test_weights_roundtrip_and_mismatch(tmp_path):
+    torch.manual_seed(0)
+    net = SegNet(len(SUBCLASS_IDS), IN_CHANNELS, WIDTHS)
+    meta = {"labels": list(SUBCLASS_IDS), "input": 64, "draw_order": {}}
+    path = tmp_path / "w.safetensors"
+    save_weights(net, meta, path)
+    loaded, m = load_weights(path)
+    assert m == meta
+    for k, v in net.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[k], v)
+    from safetensors.torch import load_file, save_file
+    import json
+    tensors = load_file(str(path))
+    tensors.pop(next(iter(tensors)))
+    save_file(tensors, str(path), metadata={"arch": json.dumps(
+        {"n_labels": 32, "in_channels": IN_CHANNELS, "widths": list(WIDTHS)}), "meta": json.dumps(meta)})
+    with pytest.raises(UserError, match="do not fit the network"):
+        load_weights(path)
+    (tmp_path / "junk.safetensors").write_bytes(b"junk")
+    with pytest.raises(UserError, match="not a decomposer weights file"):
+        load_weights(tmp_path / "junk.safetensors")
+
+
+def test_shipped_weights_on_the_example():
+    if shipped_weights() is None:
+        pytest.skip("no shipped decomposer weights")
+    from PIL import Image
+    from bunraku.decompose import load_layer_stack
+    from bunraku.decompose.flat import decompose_image
+    from bunraku.example.files import example_flat_png_path, example_psd_path
+
+    stack = decompose_image(example_flat_png_path())
+    gt = load_layer_stack(example_psd_path())
+    assert "learned-segnet" in stack.source
+    assert len(stack.layers) >= 4
+    assert all(l.cls in SUBCLASS_IDS for l in stack.layers)
+    flat = np.array(Image.open(example_flat_png_path()).convert("RGBA"))
+    truth = LayerStack(gt.width, gt.height, [StackLayer("all", "torso/body", flat, (0, 0, gt.width, gt.height))])
+    assert score_stage1(stack, truth).psnr > 30
+    # deterministic
+    again = decompose_image(example_flat_png_path())
+    assert [l.box for l in again.layers] == [l.box for l in stack.layers]
+    for a, b in zip(again.layers, stack.layers):
+        np.testing.assert_array_equal(a.texture, b.texture)
+    assert composite(stack).shape == (gt.height, gt.width, 3)

@@ -1,0 +1,113 @@
+"""Inochi2D export (.inp, INP1) read back by the strict reader."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+
+from bunraku.errors import UserError
+from bunraku.example import example_bundle_path
+from bunraku.export.inochi2d import InpError, export_inochi2d, inp_bytes, read_inp
+from bunraku.export.verify import random_poses
+from bunraku.rig import Canvas, Layer, Mesh, Parameter, Poser, Rig, load
+
+
+@pytest.fixture(scope="module")
+def example():
+    return load(example_bundle_path())
+
+
+@pytest.fixture(scope="module")
+def puppet(example):
+    return read_inp(inp_bytes(example, "example"))
+
+
+def test_container_and_counts(example, puppet):
+    doc = puppet.doc
+    assert doc["meta"]["version"] == "1.0-alpha" and doc["meta"]["name"] == "example"
+    assert doc["physics"] == {"pixelsPerMeter": 1000, "gravity": 9.8}
+    assert len(puppet.parts) == len(example.layers) == len(puppet.textures)
+    for part, l in zip(puppet.parts, example.layers):
+        np.testing.assert_array_equal(puppet.textures[part["textures"][0]], l.texture)
+        assert len(part["mesh"]["indices"]) == 3 * l.mesh.triangle_count
+    # back to front: inox2d draws the highest zsort first
+    z = [p["zsort"] for p in puppet.parts]
+    assert z == sorted(z, reverse=True)
+    assert [p["name"] for p in doc["param"]] == [p.id for p in example.parameters]
+    moved = {(t.layer, t.parameter) for t in example.tracks}
+    n_deform = sum(1 for p in doc["param"] for b in p["bindings"] if b["param_name"] == "deform")
+    assert n_deform == len(moved)
+    for p in doc["param"]:
+        ax = p["axis_points"][0]
+        assert ax[0] == 0.0 and ax[-1] == 1.0 and p["axis_points"][1] == [0.0]
+        for b in p["bindings"]:
+            assert len(b["values"]) == len(ax) and len(b["isSet"]) == len(ax)
+
+
+def test_round_trip_vertices(example, puppet):
+    poser = Poser(example)
+    centre = np.array([example.canvas.width / 2, example.canvas.height / 2])
+    for v in [{}] + random_poses(example, 30, seed=5):
+        got = puppet.vertices(v)
+        for g, e in zip(got, poser(v).vertices):
+            assert np.abs(g + centre - example.canvas.to_pixels(e)).max() < 1e-3
+
+
+def test_reader_is_strict(example):
+    data = inp_bytes(example)
+    with pytest.raises(InpError, match="magic"):
+        read_inp(b"XXXXXXXX" + data[8:])
+    (n,) = struct.unpack_from(">I", data, 8)
+    doc = json.loads(data[12 : 12 + n])
+    b = next(b for p in doc["param"] for b in p["bindings"])
+    b["values"] = b["values"][:-1]
+    payload = json.dumps(doc).encode()
+    with pytest.raises(InpError, match="Mismatched X value count"):
+        read_inp(data[:8] + struct.pack(">I", len(payload)) + payload + data[12 + n :])
+    with pytest.raises(InpError, match="TEX_SECT"):
+        read_inp(data[: 12 + n] + b"NOT_TEXT" + data[12 + n + 8 :])
+
+
+def test_vertex_limit():
+    n = 65536
+    cv = Canvas(64, 64)
+    v = np.random.default_rng(0).uniform(-0.5, 0.5, (n, 2))
+    layer = Layer("big", "big", "face/skin", np.zeros((4, 4, 4), np.uint8), (0, 0, 4, 4),
+                  Mesh(v, [[0, 1, 2]], np.zeros((n, 2))))
+    rig = Rig(cv, [layer], [Parameter("ParamAngleX", -30, 0, 30)])
+    with pytest.raises(UserError, match="65535"):
+        inp_bytes(rig)
+    with pytest.raises(UserError, match="no layers"):
+        inp_bytes(Rig(cv, [], []))
+
+
+def test_export_file(tmp_path, example):
+    p = export_inochi2d(example, tmp_path / "example.inp")
+    assert read_inp(p.read_bytes()).parts
+    with pytest.raises(UserError, match="already exists"):
+        export_inochi2d(example, p)
+    export_inochi2d(example, p, force=True)
+
+
+def test_opacity_tracks_multiply_exactly():
+    """Inochi2D multiplies opacity bindings: one opacity track per layer is exact, for a
+    layer visible at rest and for one hidden at rest."""
+    from bunraku.rig import Track
+
+    cv = Canvas(100, 100)
+    quad = Mesh([[-.2, -.2], [.2, -.2], [.2, .2], [-.2, .2]], [[0, 1, 2], [0, 2, 3]],
+                [[0, 0], [1, 0], [1, 1], [0, 1]])
+    layers = [Layer(f"l{i}", f"l{i}", "eyes/white_l", np.full((8, 8, 4), 255, np.uint8),
+                    (46, 46, 8, 8), quad, opacity=o) for i, o in enumerate((0.8, 0.0))]
+    params = [Parameter("ParamEyeLOpen", 0, 1, 1)]
+    tracks = [Track("l0", "ParamEyeLOpen", [0, 1], np.zeros((2, 4, 2)), opacity=[0.0, 0.8]),
+              Track("l1", "ParamEyeLOpen", [0, 1], np.zeros((2, 4, 2)), opacity=[1.0, 0.0])]
+    rig = Rig(cv, layers, params, tracks)
+    pup = read_inp(inp_bytes(rig))
+    poser = Poser(rig)
+    for v in (0.0, 0.25, 0.6, 1.0):
+        np.testing.assert_allclose(pup.opacities({"ParamEyeLOpen": v}),
+                                   poser({"ParamEyeLOpen": v}).opacity, atol=1e-9)

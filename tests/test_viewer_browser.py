@@ -1,0 +1,377 @@
+"""The viewer page in a real browser (Debian's Chromium via Playwright, WebGL2 on
+SwiftShader): pose.js against pose.py, the canvas and the PNG snapshot against the offline
+renderer, every control, keyboard use, a narrow window, and the error page for missing or
+corrupt bundles."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from bunraku.example import example_bundle_path
+from bunraku.render import Renderer
+from bunraku.render.textures import downsample2, premultiply
+from bunraku.rig import Canvas, Layer, Mesh, Parameter, Poser, Rig, Track, load, save
+from bunraku.viewer.browser import CHROMIUM, launch, open_viewer, pixels
+from bunraku.viewer.server import running
+
+pytestmark = pytest.mark.browser
+
+MIN_PSNR = 35.0  # dB, the issue's bar for the viewer against the offline renderer
+POSE_TOL = 1e-5  # frame units
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    if not CHROMIUM.exists():
+        pytest.skip(f"{CHROMIUM} is absent: `make bootstrap-test` (scripts/bootstrap.sh --test) installs Debian's chromium")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        ctx = launch(p, tmp_path_factory.mktemp("chromium-profile"), viewport={"width": 720, "height": 520},
+                     accept_downloads=True)
+        yield ctx
+        ctx.close()
+
+
+@pytest.fixture(scope="module")
+def example():
+    with running(example_bundle_path()) as server:
+        yield server, load(example_bundle_path())
+
+
+@pytest.fixture
+def page_errors():
+    return []
+
+
+def viewer(browser, url, errors):
+    return open_viewer(browser, url, errors)
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    assert a.shape == b.shape, (a.shape, b.shape)
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
+
+
+def canvas(page) -> np.ndarray:
+    return pixels(page.evaluate("window.bunraku.readCanvas()"))
+
+
+def values(page) -> dict[str, float]:
+    return page.evaluate("window.bunraku.values()")
+
+
+def synthetic_rig() -> Rig:
+    """4 layers exercising every pose.py path: shared and separate key lists, a
+    single-key track, opacity and draw-order tracks."""
+    rng = np.random.default_rng(7)
+    cv = Canvas(320, 240)
+    g = np.linspace(0, 1, 5)
+    uv = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    idx = np.arange(25).reshape(5, 5)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    layers = []
+    for i in range(4):
+        w, h = 60 + 10 * i, 50 + 8 * i
+        x, y = 40 + 50 * i, 30 + 30 * i
+        tex = np.zeros((h, w, 4), np.uint8)
+        tex[..., :3] = rng.integers(0, 256, 3)
+        yy, xx = np.mgrid[:h, :w]
+        tex[..., 3] = np.where(np.hypot(xx - w / 2, yy - h / 2) < min(w, h) / 2.2, 220, 0)
+        layers.append(Layer(f"L{i}", f"layer {i}", "torso/garment", tex, (x, y, w, h),
+                            Mesh(cv.to_frame(uv * [w, h] + [x, y]), tris, uv), opacity=1.0 - 0.1 * i))
+    params = [Parameter("P1", -1, 0, 1), Parameter("P2", 0, 0, 1), Parameter("P3", -30, 0, 30)]
+
+    def offs(k):
+        return rng.normal(0, 0.02, (k, 25, 2))
+
+    tracks = [
+        Track("L0", "P1", [-1, 0, 1], offs(3)),
+        Track("L1", "P1", [-1, 0, 1], offs(3)),
+        Track("L1", "P2", [0, 0.5, 1], offs(3), opacity=[0.9, 0.5, 0.0]),
+        Track("L2", "P2", [0, 0.5, 1], offs(3), draw_order=[2, 2.5, 3.5]),
+        Track("L3", "P3", [10.0], offs(1)),
+        Track("L3", "P1", [-1, 1], offs(2), draw_order=[0.5, 3]),
+        Track("L0", "P3", [-30, -5, 7.5, 30], offs(4), opacity=[1, 0.2, 0.6, 1]),
+    ]
+    return Rig(cv, layers, params, tracks, {"name": "synthetic"})
+
+
+def random_values(rig: Rig, rng, n: int) -> list[dict[str, float]]:
+    """Values across and beyond each range (clamping), partial dicts, and exact keys."""
+    out = []
+    for k in range(n):
+        v = {}
+        for p in rig.parameters:
+            if rng.random() < 0.8:
+                span = p.max - p.min
+                v[p.id] = float(rng.uniform(p.min - 0.3 * span, p.max + 0.3 * span))
+        out.append(v)
+    exact = sorted({(t.parameter, float(k)) for t in rig.tracks for k in t.keys})
+    for i in rng.permutation(len(exact))[:12]:
+        out.append({exact[i][0]: exact[i][1]})
+    return out
+
+
+def assert_pose_equal(page, rig: Rig, vals: list[dict[str, float]]):
+    js = page.evaluate(
+        """(vals) => vals.map((v) => { const p = window.bunraku.viewer.poser.pose(v);
+             return [Array.from(p.vertices), Array.from(p.opacity), Array.from(p.order)]; })""",
+        vals,
+    )
+    poser = Poser(rig)
+    worst = 0.0
+    for v, (verts, opacity, order) in zip(vals, js):
+        p = poser(v)
+        ref = np.concatenate(p.vertices).ravel()
+        worst = max(worst, float(np.abs(np.array(verts) - ref).max()))
+        np.testing.assert_allclose(opacity, p.opacity, atol=POSE_TOL, rtol=0)
+        assert order == p.order.tolist(), v
+    assert worst <= POSE_TOL, worst
+
+
+def test_pose_js_matches_python(browser, example, tmp_path, page_errors):
+    server, rig = example
+    page, state = viewer(browser, server.url, page_errors)
+    assert state == "ready"
+    assert_pose_equal(page, rig, random_values(rig, np.random.default_rng(0), 40))
+    page.close()
+    syn = synthetic_rig()
+    save(syn, tmp_path / "syn.bunraku")
+    with running(tmp_path / "syn.bunraku") as s:
+        page, state = viewer(browser, s.url, page_errors)
+        assert state == "ready"
+        vals = random_values(syn, np.random.default_rng(1), 60)
+        assert_pose_equal(page, load(tmp_path / "syn.bunraku"), vals)
+        # opacity and draw order tracks do change what is drawn, as in the offline renderer
+        page.evaluate("(v) => window.bunraku.setValues(v)", {"P1": 0.9, "P2": 0.7, "P3": 3.0})
+        shot = downsample2(canvas(page).astype(np.float32) / 255)
+        ref = Renderer(syn, size=max(shot.shape[:2])).render_premultiplied(values(page))
+        assert psnr(shot, ref) >= MIN_PSNR
+        page.close()
+    assert not page_errors
+
+
+def test_sliders_canvas_and_snapshot_match_the_offline_renderer(browser, example, tmp_path, page_errors):
+    server, rig = example
+    page, _ = viewer(browser, server.url, page_errors)
+    # move several sliders through the page, as a user would
+    for pid, v in {"ParamAngleX": 17, "ParamAngleY": -12, "ParamBodyAngleZ": 6, "ParamEyeLOpen": 0.3,
+                   "ParamMouthOpenY": 0.8}.items():
+        page.fill(f"#param-{pid}", str(v))
+    vals = values(page)
+    assert vals["ParamAngleX"] == 17 and vals["ParamEyeLOpen"] == 0.3
+    assert float(page.input_value("#param-ParamAngleX")) == vals["ParamAngleX"]
+    shot = canvas(page)
+    # the backing store is 2x the displayed size (devicePixelRatio 1 here)
+    box = page.locator("#view").bounding_box()
+    assert shot.shape[:2] == (2 * round(box["height"]), 2 * round(box["width"]))
+    view = downsample2(shot.astype(np.float32) / 255)
+    ref = Renderer(rig, size=max(view.shape[:2])).render_premultiplied(vals)
+    assert psnr(view, ref) >= MIN_PSNR
+
+    with page.expect_download() as dl:
+        page.click("#snapshot")
+    path = tmp_path / "snap.png"
+    dl.value.save_as(path)
+    snap = np.asarray(Image.open(path).convert("RGBA"))
+    ref = Renderer(rig).render(vals)
+    assert snap.shape == (rig.canvas.height, rig.canvas.width, 4)
+    assert psnr(premultiply(snap), premultiply(ref)) >= MIN_PSNR
+    assert not page_errors
+    page.close()
+
+
+def test_every_control(browser, example, page_errors):
+    server, rig = example
+    page, _ = viewer(browser, server.url, page_errors)
+    defaults = {p.id: p.default for p in rig.parameters}
+    rest = canvas(page)
+    assert rest[..., 3].max() > 0
+
+    # keyboard on a slider, then Reset
+    page.focus("#param-ParamAngleX")
+    for _ in range(5):
+        page.keyboard.press("ArrowRight")
+    assert values(page)["ParamAngleX"] > defaults["ParamAngleX"]
+    assert not np.array_equal(canvas(page), rest)
+    page.click("#reset")
+    assert values(page) == pytest.approx(defaults)
+    assert float(page.input_value("#param-ParamAngleX")) == defaults["ParamAngleX"]
+    np.testing.assert_array_equal(canvas(page), rest)
+
+    # overlays draw something and leave nothing behind
+    page.check("#mesh")
+    mesh = canvas(page)
+    assert not np.array_equal(mesh, rest)
+    page.uncheck("#mesh")
+    np.testing.assert_array_equal(canvas(page), rest)
+    page.check("#field")
+    page.select_option("#field-param", "ParamAngleX")
+    at_max = canvas(page)
+    page.select_option("#field-end", "min")
+    at_min = canvas(page)
+    assert not np.array_equal(at_max, rest) and not np.array_equal(at_min, at_max)
+    page.select_option("#field-param", "ParamMouthOpenY")
+    assert not np.array_equal(canvas(page), at_min)
+    page.focus("#param-ParamAngleY")  # the field follows the slider last touched
+    assert page.input_value("#field-param") == "ParamAngleY"
+    page.uncheck("#field")
+    np.testing.assert_array_equal(canvas(page), rest)
+
+    # layer visibility: one layer off matches the offline render of the rig without it
+    victim = max(range(len(rig.layers)), key=lambda i: rig.layers[i].box[2] * rig.layers[i].box[3])
+    lid = rig.layers[victim].id
+    page.uncheck(f'#layers input[data-layer="{lid}"]')
+    view = downsample2(canvas(page).astype(np.float32) / 255)
+    without = Rig(rig.canvas, [l for l in rig.layers if l.id != lid], rig.parameters,
+                  [t for t in rig.tracks if t.layer != lid], rig.meta)
+    ref = Renderer(without, size=max(view.shape[:2])).render_premultiplied()
+    assert psnr(view, ref) >= MIN_PSNR
+    page.click("#layers-none")
+    assert canvas(page).max() == 0
+    page.click("#layers-all")
+    np.testing.assert_array_equal(canvas(page), rest)
+
+    # look drive: a drag on the canvas moves head, body and eyes together; keys too
+    box = page.locator("#view").bounding_box()
+    page.mouse.move(box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
+    page.mouse.down()
+    page.mouse.move(box["x"] + 0.9 * box["width"], box["y"] + 0.2 * box["height"], steps=3)
+    page.mouse.up()
+    v = values(page)
+    assert v["ParamAngleX"] > 0 and v["ParamAngleY"] > 0 and v["ParamBodyAngleX"] > 0 and v["ParamAngleZ"] < 0
+    page.focus("#view")
+    page.keyboard.press("Home")
+    assert values(page) == pytest.approx(defaults)
+    page.keyboard.press("ArrowLeft")
+    assert values(page)["ParamAngleX"] < 0 and values(page)["ParamBodyAngleX"] < 0
+    page.click("#reset")
+
+    # idle loop (toggled from the keyboard): values move over time, frame time is shown
+    page.focus("#idle")
+    page.keyboard.press("Space")
+    assert page.is_checked("#idle")
+    # waits on frames, not on the clock: software GL on a busy machine can be slow
+    moved = "(v) => { const now = window.bunraku.values(); return now.ParamAngleX !== v.ParamAngleX && now.ParamAngleY !== v.ParamAngleY; }"
+    a = values(page)
+    page.wait_for_function(moved, arg=a)
+    b = values(page)
+    page.wait_for_function(moved, arg=b)
+    page.wait_for_function("() => Number(document.getElementById('frame-ms').textContent) > 0")
+    assert float(page.text_content("#draw-ms")) > 0
+    assert float(page.text_content("#load-ms")) > 0
+    page.keyboard.press("Space")
+    page.wait_for_timeout(100)
+    c = values(page)
+    page.wait_for_timeout(300)
+    assert values(page) == c
+    assert not page_errors
+    page.close()
+
+
+def test_keyboard_reaches_every_control_and_narrow_window(browser, example, page_errors):
+    server, rig = example
+    page, _ = viewer(browser, server.url, page_errors)
+    seen = set()
+    for _ in range(12 + 2 * len(rig.parameters) + len(rig.layers)):
+        page.keyboard.press("Tab")
+        seen.add(page.evaluate("document.activeElement.id || document.activeElement.dataset.layer || ''"))
+    want = {"view", "reset", "snapshot", "idle", "mesh", "field", "field-param", "field-end", "layers-all", "layers-none"}
+    want |= {f"param-{p.id}" for p in rig.parameters} | {l.id for l in rig.layers}
+    assert want <= seen, want - seen
+
+    page.set_viewport_size({"width": 380, "height": 760})
+    page.wait_for_timeout(200)
+    assert page.evaluate("document.documentElement.scrollWidth <= window.innerWidth")
+    cv = page.locator("#view").bounding_box()
+    panel = page.locator(".panel").bounding_box()
+    assert cv["width"] > 150 and cv["x"] >= 0 and cv["x"] + cv["width"] <= 380
+    assert panel["y"] >= cv["y"] + cv["height"] and panel["width"] <= 380
+    page.fill("#param-ParamAngleX", "20")  # still drives the rig
+    assert values(page)["ParamAngleX"] == 20
+    assert not page_errors
+    page.close()
+
+
+def _break(bundle: Path, how: str) -> str:
+    """Damage ``bundle`` one way; returns a phrase the page's message must contain."""
+    doc = json.loads((bundle / "rig.json").read_text())
+    if how == "no rig.json":
+        (bundle / "rig.json").unlink()
+        return "rig.json: bundle: file is missing"
+    if how == "bad json":
+        (bundle / "rig.json").write_text('{"asset": {"format": "bunraku", ')
+        return "rig.json: invalid JSON"
+    if how == "version":
+        doc["asset"]["version"] = 99
+        (bundle / "rig.json").write_text(json.dumps(doc))
+        return "schema version 99 is not supported"
+    if how == "truncated buffer":
+        data = (bundle / "rig.bin").read_bytes()
+        (bundle / "rig.bin").write_bytes(data[: len(data) // 2])
+        return "rig.bin: buffer is truncated"
+    if how == "index out of range":
+        doc["layers"][2]["mesh"]["vertex_count"] -= 1
+        doc["layers"][2]["mesh"]["vertices"]["shape"][0] -= 1
+        doc["layers"][2]["mesh"]["uvs"]["shape"][0] -= 1
+        (bundle / "rig.json").write_text(json.dumps(doc))
+        return "layers[2].mesh.triangles: index"
+    if how == "missing texture":
+        (bundle / doc["layers"][3]["texture"]).unlink()
+        return f"{doc['layers'][3]['texture']}: layers[3].texture: file is missing"
+    if how == "corrupt texture":
+        (bundle / doc["layers"][1]["texture"]).write_bytes(b"\x89PNG\r\n\x1a\nnot really")
+        return "layers[1].texture: unreadable PNG"
+    raise ValueError(how)
+
+
+@pytest.mark.parametrize("how", ["no bundle", "no rig.json", "bad json", "version", "truncated buffer",
+                                 "index out of range", "missing texture", "corrupt texture"])
+def test_missing_or_corrupt_bundle_shows_a_readable_error(browser, tmp_path, how, page_errors):
+    bundle = tmp_path / "b.bunraku"
+    if how == "no bundle":
+        want = "rig.json: bundle: file is missing"
+    else:
+        shutil.copytree(example_bundle_path(), bundle)
+        want = _break(bundle, how)
+    with running(bundle) as s:
+        page, state = viewer(browser, s.url, page_errors)
+        assert state == "error"
+        assert page.get_attribute("body", "data-state") == "error"
+        assert page.is_visible("#error") and not page.is_visible("#view")
+        assert page.text_content("#error h2") == "Could not open the bundle"
+        msg = page.text_content("#error-message")
+        assert want in msg, msg
+        assert page.get_attribute("#error", "role") == "alert"
+        page.close()
+    assert not page_errors
+
+
+@pytest.mark.corpus
+def test_a_real_imported_rig_poses_and_draws_like_python(browser, samples_dir, tmp_path, page_errors):
+    from bunraku.corpus import find_models, load_source
+    from bunraku.corpus.convert import to_rig
+
+    rig, _ = to_rig(load_source(find_models(samples_dir / "Hiyori")[0]), max_size=512)
+    save(rig, tmp_path / "hiyori.bunraku")
+    rig = load(tmp_path / "hiyori.bunraku")
+    with running(tmp_path / "hiyori.bunraku") as s:
+        page, state = viewer(browser, s.url, page_errors)
+        assert state == "ready"
+        assert_pose_equal(page, rig, random_values(rig, np.random.default_rng(2), 20))
+        moved = {p.id: p.default + 0.7 * (p.max - p.default) for p in rig.parameters[:6]}
+        page.evaluate("(v) => window.bunraku.setValues(v)", moved)
+        view = downsample2(canvas(page).astype(np.float32) / 255)
+        ref = Renderer(rig, size=max(view.shape[:2])).render_premultiplied(values(page))
+        assert psnr(view, ref) >= MIN_PSNR
+        page.close()
+    assert not page_errors
