@@ -12,18 +12,18 @@ from bunraku.errors import UserError
 from bunraku.rig.bundle import BundleError
 from bunraku.rig.pose import UnknownParameterError
 
-COMMAND_MODULES = [
-    "bunraku.rig.commands",
-    "bunraku.render.commands",
-    "bunraku.export.commands",
-    "bunraku.corpus.commands",
+COMMAND_MODULES = [  # the order of `bunraku --help`: the main job first
+    "bunraku.animate.commands",  # rig, animate
     "bunraku.decompose.commands",
-    "bunraku.viewer.commands",
     "bunraku.mesh.commands",
+    "bunraku.render.commands",
+    "bunraku.viewer.commands",
     "bunraku.edit.commands",
-    "bunraku.animate.commands",
-    "bunraku.train.commands",
+    "bunraku.export.commands",
+    "bunraku.rig.commands",  # info, pose
+    "bunraku.corpus.commands",
     "bunraku.corpus.pack",
+    "bunraku.train.commands",
 ]
 
 

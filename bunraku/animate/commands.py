@@ -188,11 +188,11 @@ def register(sub) -> None:
     p.set_defaults(func=_animate)
 
     p = sub.add_parser(
-        "rig", help="layered input -> animated bundle (+ preview loop)",
+        "rig", help="the main job: illustration, PSD or PNG folder -> animated bundle (+ preview, export)",
         description="End to end for layered input: mesh every layer from alpha, predict the "
-        "keypose tracks, write the bundle and optionally a preview loop of the main parameters. "
-        "A flat image goes through Stage 1 first when it is available.")
-    p.add_argument("input", help=".psd, PNG folder, bundle or (with Stage 1) a flat image")
+        "keypose tracks, write the bundle and optionally a preview loop of the main parameters "
+        "and an export. A flat image goes through Stage 1 (bunraku decompose) first.")
+    p.add_argument("input", help="a flat image (.png, .jpg ...), a layered .psd, a folder of PNGs or a bundle")
     _common(p)
     p.add_argument("--preview", default=None, help="also write a preview loop (.mp4, .webm, .gif ...)")
     p.add_argument("--size", type=int, default=512, help="preview longest side in pixels (default 512)")
