@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -26,17 +25,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).parent))
+from _util import median_time  # noqa: E402
+
 TARGET_S = 1.0
 PAPER_GPU_TOTAL_S = 1.39
-
-
-def _median(f, reps):
-    out = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        f()
-        out.append(time.perf_counter() - t)
-    return statistics.median(out)
 
 
 def nineteen_layer_stack():
@@ -112,19 +105,19 @@ def main() -> int:
     print(f"character: {len(rig.layers)} layers, T = {T} tokens, canvas {rig.canvas.width}x{rig.canvas.height}")
 
     phases = {}
-    phases["mesh construction"] = _median(lambda: rig_from_stack(stack), a.reps)
+    phases["mesh construction"] = median_time(lambda: rig_from_stack(stack), a.reps, warmup=0)
     feats = FeatureCache(enc).features([l.texture for l in rig.layers])
-    phases["appearance features"] = _median(lambda: FeatureCache(enc).features([l.texture for l in rig.layers]), a.reps)
+    phases["appearance features"] = median_time(lambda: FeatureCache(enc).features([l.texture for l in rig.layers]), a.reps, warmup=0)
     char = character_from_rig(rig, "bench", feats, with_records=False)
     passes = []
     for pid, p, keys in keypose_plan(rig, ckpt.vocab):
         passes += [(pid, 2.0 * (k - p.min) / (p.max - p.min) - 1.0) for k in keys]
-    phases[f"{len(passes)} forward passes (shipped, fp32)"] = _median(lambda: predict_passes(ckpt, char, passes), a.reps)
-    phases[f"{len(passes)} forward passes (shipped, bf16)"] = _median(
-        lambda: predict_passes(ckpt, char, passes, bf16=True), a.reps)
+    phases[f"{len(passes)} forward passes (shipped, fp32)"] = median_time(lambda: predict_passes(ckpt, char, passes), a.reps, warmup=0)
+    phases[f"{len(passes)} forward passes (shipped, bf16)"] = median_time(
+        lambda: predict_passes(ckpt, char, passes, bf16=True), a.reps, warmup=0)
     animated = animate_rig(rig, ckpt, static)
     with tempfile.TemporaryDirectory() as d:
-        phases["write bundle"] = _median(lambda: save(animated, Path(d) / "x.bunraku", overwrite=True), a.reps)
+        phases["write bundle"] = median_time(lambda: save(animated, Path(d) / "x.bunraku", overwrite=True), a.reps, warmup=0)
     total = (phases["mesh construction"] + phases["appearance features"]
              + phases[f"{len(passes)} forward passes (shipped, fp32)"] + phases["write bundle"])
     total_bf16 = total - phases[f"{len(passes)} forward passes (shipped, fp32)"] + phases[
@@ -133,10 +126,10 @@ def main() -> int:
     # The paper's 5.1 M architecture (untrained; EfficientNet width for φ) on the same tokens.
     big = KeyposeTransformer(ModelConfig(vocab_size=len(ckpt.vocab), appearance_dim=enc.dim)).eval()
     bigck = dataclasses.replace(ckpt, model=big)
-    phases[f"{len(passes)} forward passes (5.1 M paper size, fp32)"] = _median(
-        lambda: predict_passes(bigck, char, passes), a.reps)
-    phases[f"{len(passes)} forward passes (5.1 M paper size, bf16)"] = _median(
-        lambda: predict_passes(bigck, char, passes, bf16=True), a.reps)
+    phases[f"{len(passes)} forward passes (5.1 M paper size, fp32)"] = median_time(
+        lambda: predict_passes(bigck, char, passes), a.reps, warmup=0)
+    phases[f"{len(passes)} forward passes (5.1 M paper size, bf16)"] = median_time(
+        lambda: predict_passes(bigck, char, passes, bf16=True), a.reps, warmup=0)
 
     print("\n| phase | seconds |\n|---|---|")
     for k, v in phases.items():

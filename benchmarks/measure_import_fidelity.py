@@ -28,7 +28,8 @@ from bunraku.corpus import find_models, load_source  # noqa: E402
 from bunraku.corpus.commands import _bundle_names  # noqa: E402
 from bunraku.corpus.convert import to_rig  # noqa: E402
 from bunraku.corpus.fetch import cache_dir  # noqa: E402
-from bunraku.corpus.fidelity import Checker, over_white, psnr, source_composite  # noqa: E402
+from bunraku.bench.image import psnr  # noqa: E402
+from bunraku.corpus.fidelity import Checker, over_white, source_composite  # noqa: E402
 
 
 def official(model: Path, size: tuple[int, int]):
@@ -86,15 +87,15 @@ def main() -> int:
             "key": k.as_dict(),
             "between": b.as_dict(),
             "combos": cb.as_dict(),
-            "psnr_ours_vs_composite": psnr(over_white(ours), over_white(comp)),
+            "psnr_ours_vs_composite": psnr(over_white(ours), over_white(comp), 1.0),
             "import_s": t_import,
             "taxonomy": rep.taxonomy,
         }
         if src.format == "cubism3" and not args.no_official:
             off, why = official(m, size)
             if off is not None:
-                row["psnr_official_vs_ours"] = psnr(over_white(off), over_white(ours))
-                row["psnr_official_vs_composite"] = psnr(over_white(off), over_white(comp))
+                row["psnr_official_vs_ours"] = psnr(over_white(off), over_white(ours), 1.0)
+                row["psnr_official_vs_composite"] = psnr(over_white(off), over_white(comp), 1.0)
             else:
                 row["official"] = why
         rows.append(row)

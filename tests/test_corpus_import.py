@@ -11,7 +11,8 @@ import pytest
 
 from bunraku.corpus import find_models, load_source
 from bunraku.corpus.convert import HIDDEN_OPACITY, is_hit_area, to_rig
-from bunraku.corpus.fidelity import Checker, over_white, psnr, source_composite
+from bunraku.bench.image import psnr
+from bunraku.corpus.fidelity import Checker, over_white, source_composite
 from bunraku.corpus.source import SourceError
 from bunraku.rig.bundle import load, rig_to_files, save
 from bunraku.rig.parameters import canonical_id
@@ -122,7 +123,7 @@ def test_texture_crop_matches_source_composite(imported):
         x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, W), min(y + h, H)
         sub = t[y0 - y : y1 - y, x0 - x : x1 - x]
         acc[y0:y1, x0:x1] = sub + acc[y0:y1, x0:x1] * (1 - sub[..., 3:])
-    assert psnr(over_white(acc), over_white(comp)) > 45
+    assert psnr(over_white(acc), over_white(comp), 1.0) > 45
     # ... and each crop is where its mesh is: every vertex's UV lands on its canvas spot.
     for l in rig.layers:
         px = rig.canvas.to_pixels(l.mesh.vertices)
@@ -137,7 +138,7 @@ def test_render_matches_source_composite(imported):
     ours = r.render_premultiplied()
     r.release()
     comp = source_composite(src, (ours.shape[1], ours.shape[0]))
-    assert psnr(over_white(ours), over_white(comp)) > 35
+    assert psnr(over_white(ours), over_white(comp), 1.0) > 35
 
 
 def test_bundle_round_trip_and_determinism(imported, npm_models, tmp_path):

@@ -4,15 +4,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from bunraku.bench.image import psnr
 from bunraku.example import build_example_rig
 from bunraku.render import Renderer, loop_values, render, render_frames, write_animation
 from bunraku.render.reference import render_reference
 from bunraku.rig import Canvas, Layer, Mesh, Parameter, Rig
-
-
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
-    return float("inf") if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
 def premultiplied(img: np.ndarray) -> np.ndarray:
@@ -37,12 +33,12 @@ def test_gl_matches_reference(rig, values):
     ref = render_reference(rig, values, size=size)
     assert gl.shape == ref.shape == (240, 180, 4)
     # compare premultiplied colour (straight RGB is undefined where alpha is ~0)
-    assert psnr(premultiplied(gl), premultiplied(ref)) >= 40.0
-    assert psnr(gl[..., 3], ref[..., 3]) >= 40.0
+    assert psnr(premultiplied(gl), premultiplied(ref), 255.0) >= 40.0
+    assert psnr(gl[..., 3], ref[..., 3], 255.0) >= 40.0
 
 
 def test_posing_changes_the_image(rig):
-    assert psnr(render(rig, size=120), render(rig, {"ParamAngleX": 30}, size=120)) < 30
+    assert psnr(render(rig, size=120), render(rig, {"ParamAngleX": 30}, size=120), 255.0) < 30
 
 
 def _disc_rig(tex_size=256) -> Rig:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from bunraku.cliutil import check_output
 from bunraku.errors import UserError
+from bunraku.export.commands import FORMATS as EXPORT_FORMATS
 from bunraku.rig.model import Canvas, Layer, Rig, validate
 
 #: Vertex budget of a generated layer mesh: the paper's 110 target vertices a layer.
@@ -143,8 +144,7 @@ def _rig(args) -> int:
     export_dir = None
     if args.export:
         out = Path(args.output)
-        export_dir = out.with_name(out.name[: -len(".bunraku")] if out.name.endswith(".bunraku") else out.name + "-export")
-        export_dir = export_dir.with_name(f"{export_dir.name}-{args.export}")
+        export_dir = out.with_name(f"{out.name.removesuffix('.bunraku')}-{args.export}")
         if export_dir.exists() and not args.force:
             raise UserError(f"{export_dir}: already exists (pass --force to replace it)")
     rig = run_animate(args.input, args.output, args.checkpoint, False, args.force, args.bf16)
@@ -196,6 +196,6 @@ def register(sub) -> None:
     _common(p)
     p.add_argument("--preview", default=None, help="also write a preview loop (.mp4, .webm, .gif ...)")
     p.add_argument("--size", type=int, default=512, help="preview longest side in pixels (default 512)")
-    p.add_argument("--export", choices=("cubism", "inochi2d", "psd"), default=None,
+    p.add_argument("--export", choices=EXPORT_FORMATS, default=None,
                    help="also export the rig (to OUT-<format>/ beside the bundle), e.g. --export cubism")
     p.set_defaults(func=_rig)

@@ -32,6 +32,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from skimage.metrics import structural_similarity
 
+from bunraku.bench.image import psnr
 from bunraku.decompose.stack import LayerStack
 
 EPS = 1e-8
@@ -188,8 +189,7 @@ def score_stage1(pred: LayerStack, gt: LayerStack, background=(1.0, 1.0, 1.0)) -
     support = fg > 0
     diff = np.abs(ip.astype(np.float64) - ig.astype(np.float64)).mean(axis=2) / 255.0
     rgb_l1_full = diff[support].sum() / (support.sum() + EPS)
-    mse = ((ip.astype(np.float64) - ig.astype(np.float64)) ** 2).mean()
-    psnr = math.inf if mse == 0 else 10.0 * math.log10(255.0 ** 2 / mse)
+    psnr_full = psnr(ip, ig, 255.0)
     ssim = structural_similarity(ig, ip, win_size=7, channel_axis=2, data_range=255)
 
     a, r, dice = pairwise(gp, pp)
@@ -209,7 +209,7 @@ def score_stage1(pred: LayerStack, gt: LayerStack, background=(1.0, 1.0, 1.0)) -
 
     return Stage1Scores(
         m=m, n=n, k=k,
-        iou_full=float(iou_full), rgb_l1_full=float(rgb_l1_full), psnr=psnr, ssim=float(ssim),
+        iou_full=float(iou_full), rgb_l1_full=float(rgb_l1_full), psnr=psnr_full, ssim=float(ssim),
         iou_matched=float(ma.mean()), iou_pen=float(ma.sum() / big),
         rgb_l1_matched=float(mr.mean()), rgb_l1_pen=float((mr.sum() + u) / big),
         cost_matched=float(mc.mean()), cost_pen=float((mc.sum() + u) / big),

@@ -142,12 +142,6 @@ def source_composite(source: SourceModel, size: tuple[int, int], values: dict[st
     return out
 
 
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    """PSNR in dB of two images with values in [0, 1] (any shape, same shape)."""
-    mse = float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
-    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
-
-
 def over_white(prem: np.ndarray) -> np.ndarray:
     """Premultiplied RGBA in [0, 1] -> RGB over white."""
     return prem[..., :3] + (1.0 - prem[..., 3:4])

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from bunraku.errors import UserError
+from bunraku.export.checks import require_layers
 from bunraku.rig.model import Rig
 
 #: Largest atlas side: what every Cubism runtime and VTube Studio accept.
@@ -91,8 +92,7 @@ def _bleed(img: np.ndarray) -> np.ndarray:
 
 def pack(rig: Rig, max_size: int = MAX_ATLAS, max_atlases: int = MAX_ATLASES) -> Atlas:
     """Pack every layer's texture; raise UserError when they do not fit the budget."""
-    if not rig.layers:
-        raise UserError("rig: has no layers; there is nothing to export")
+    require_layers(rig)
     sizes = [(l.texture.shape[1], l.texture.shape[0]) for l in rig.layers]
     for l, (w, h) in zip(rig.layers, sizes):
         if w + 2 * MARGIN > max_size or h + 2 * MARGIN > max_size:

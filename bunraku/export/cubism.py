@@ -26,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 
-from bunraku.errors import UserError
 from bunraku.export import atlas as atlas_mod
 from bunraku.export.moc3 import build_moc3, moc_ids
 from bunraku.export.plan import plan
@@ -202,8 +201,6 @@ def _json(obj: dict) -> bytes:
 
 def cubism_files(rig: Rig, name: str, max_atlases: int = atlas_mod.MAX_ATLASES) -> tuple[dict[str, bytes], list[str]]:
     """{relative path: bytes} of the model folder, and the warnings to show."""
-    if not rig.layers:
-        raise UserError("rig: has no layers; there is nothing to export")
     warnings = unknown_parameter_warnings(rig)
     at = atlas_mod.pack(rig, max_atlases=max_atlases)
     layer_tex = [a for a, _, _ in at.placement]

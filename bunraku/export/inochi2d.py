@@ -28,6 +28,7 @@ import numpy as np
 from PIL import Image
 
 from bunraku.errors import UserError
+from bunraku.export.checks import MAX_U16_VERTICES, require_u16_meshes
 from bunraku.rig.bundle import encode_png
 from bunraku.rig.model import Rig
 
@@ -35,7 +36,6 @@ MAGIC = b"TRNSRTS\0"
 TEX_MAGIC = b"TEX_SECT"
 EXT_MAGIC = b"EXT_SECT"
 NO_TEXTURE = 4294967295
-MAX_VERTICES = 65535
 ROOT_UUID = 1
 PART_UUID0 = 1000
 PARAM_UUID0 = 100000
@@ -133,14 +133,7 @@ def puppet_json(rig: Rig, name: str) -> dict:
 
 def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
     """The whole .inp file."""
-    if not rig.layers:
-        raise UserError("rig: has no layers; there is nothing to export")
-    for l in rig.layers:
-        if l.mesh.vertex_count > MAX_VERTICES:
-            raise UserError(
-                f"layer {l.id!r}: {l.mesh.vertex_count} vertices exceed Inochi2D's limit of "
-                f"{MAX_VERTICES} (16-bit indices)"
-            )
+    require_u16_meshes(rig, "Inochi2D's limit")
     payload = json.dumps(puppet_json(rig, name), separators=(",", ":")).encode("utf-8")
     out = io.BytesIO()
     out.write(MAGIC + struct.pack(">I", len(payload)) + payload)
@@ -246,7 +239,7 @@ def read_inp(data: bytes) -> Puppet:
             nv = len(m["verts"]) // 2
             _need(len(m["verts"]) == 2 * nv and len(m["uvs"]) == 2 * nv,
                   f"part {node['name']!r}: {len(m['verts'])} vertex and {len(m['uvs'])} uv numbers")
-            _need(nv <= MAX_VERTICES, f"part {node['name']!r}: {nv} vertices exceed u16 indices")
+            _need(nv <= MAX_U16_VERTICES, f"part {node['name']!r}: {nv} vertices exceed u16 indices")
             idx = m["indices"]
             _need(len(idx) % 3 == 0 and all(0 <= i < nv for i in idx),
                   f"part {node['name']!r}: triangle indices out of range")

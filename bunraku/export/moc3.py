@@ -18,6 +18,7 @@ import numpy as np
 from moc3 import CountIdx, Moc3, MocVersion
 
 from bunraku.errors import UserError
+from bunraku.export.checks import require_u16_meshes
 from bunraku.export.plan import Binding, LayerPlan, cu_scale, plan
 from bunraku.rig.model import Rig
 
@@ -25,8 +26,6 @@ from bunraku.rig.model import Rig
 MAX_ID_BYTES = 63
 #: Art-mesh flag bit 2: double-sided (set on nearly every mesh of Live2D's samples).
 FLAG_DOUBLE_SIDED = 1 << 2
-#: Indices are 16-bit in the moc3.
-MAX_VERTICES = 65535
 
 #: The Core snaps a parameter value to a key closer than 10**-decimal_places (measured:
 #: with the Editor's usual 3, a value 0.0009 from a key is evaluated at the key, 1.3 px
@@ -119,14 +118,7 @@ def build_moc3(rig: Rig, texture_index: list[int], atlas_uvs: list[np.ndarray],
     texture_index: per layer, which atlas its texture lives in.
     atlas_uvs: per layer (N, 2) UVs into that atlas, image space (v down).
     """
-    if not rig.layers:
-        raise UserError("rig: has no layers; there is nothing to export")
-    for l in rig.layers:
-        if l.mesh.vertex_count > MAX_VERTICES:
-            raise UserError(
-                f"layer {l.id!r}: {l.mesh.vertex_count} vertices exceed the moc3 limit of "
-                f"{MAX_VERTICES} (16-bit indices)"
-            )
+    require_u16_meshes(rig, "the moc3 limit")
     for p in rig.parameters:
         if not p.id or len(p.id.encode()) > MAX_ID_BYTES:
             raise UserError(f"parameter {p.id!r}: Cubism ids are 1 to {MAX_ID_BYTES} bytes")

@@ -19,12 +19,12 @@ from psd_tools import PSDImage
 from psd_tools.api.layers import Group, PixelLayer
 
 from bunraku.errors import UserError
+from bunraku.export.checks import require_layers
 from bunraku.rig.model import Rig
 
 
 def build_psd(rig: Rig) -> PSDImage:
-    if not rig.layers:
-        raise UserError("rig: has no layers; there is nothing to export")
+    require_layers(rig)
     psd = PSDImage.new("RGBA", (rig.canvas.width, rig.canvas.height))
     open_groups: list[tuple[str, Group]] = []
     for l in rig.layers:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bunraku.bench.image import psnr
 from bunraku.cubism.core import CubismModel
 from bunraku.rig.model import Rig
 from bunraku.rig.pose import Poser
@@ -104,12 +105,6 @@ def extreme_poses(rig: Rig) -> list[dict[str, float]]:
     return out
 
 
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    """PSNR in dB of two uint8 images (inf when identical)."""
-    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
-    return float("inf") if mse == 0 else 10.0 * np.log10(255.0**2 / mse)
-
-
 def render_psnrs(rig: Rig, model3, poses: list[dict[str, float]]) -> list[float]:
     """PSNR of the official Cubism renderer drawing the exported ``model3`` against
     ``bunraku.render.render`` of ``rig``, per pose, on premultiplied RGBA at canvas size.
@@ -122,5 +117,5 @@ def render_psnrs(rig: Rig, model3, poses: list[dict[str, float]]) -> list[float]
     for v, img in zip(poses, theirs):
         ours = render(rig, v).astype(np.float64)
         ours[..., :3] *= ours[..., 3:] / 255.0
-        out.append(psnr(np.round(ours).astype(np.uint8), img))
+        out.append(psnr(np.round(ours).astype(np.uint8), img, 255.0))
     return out
