@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from bunraku.bench.image import psnr
 from bunraku.example import example_bundle_path
 from bunraku.render import Renderer
 from bunraku.render.textures import downsample2, premultiply
@@ -52,12 +54,6 @@ def page_errors():
 
 def viewer(browser, url, errors):
     return open_viewer(browser, url, errors)
-
-
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    assert a.shape == b.shape, (a.shape, b.shape)
-    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
-    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
 def canvas(page) -> np.ndarray:
@@ -155,7 +151,7 @@ def test_pose_js_matches_python(browser, example, tmp_path, page_errors):
         page.evaluate("(v) => window.bunraku.setValues(v)", {"P1": 0.9, "P2": 0.7, "P3": 3.0})
         shot = downsample2(canvas(page).astype(np.float32) / 255)
         ref = Renderer(syn, size=max(shot.shape[:2])).render_premultiplied(values(page))
-        assert psnr(shot, ref) >= MIN_PSNR
+        assert psnr(shot, ref, 1.0) >= MIN_PSNR
         page.close()
     assert not page_errors
 
@@ -176,7 +172,7 @@ def test_sliders_canvas_and_snapshot_match_the_offline_renderer(browser, example
     assert shot.shape[:2] == (2 * round(box["height"]), 2 * round(box["width"]))
     view = downsample2(shot.astype(np.float32) / 255)
     ref = Renderer(rig, size=max(view.shape[:2])).render_premultiplied(vals)
-    assert psnr(view, ref) >= MIN_PSNR
+    assert psnr(view, ref, 1.0) >= MIN_PSNR
 
     with page.expect_download() as dl:
         page.click("#snapshot")
@@ -185,10 +181,20 @@ def test_sliders_canvas_and_snapshot_match_the_offline_renderer(browser, example
     snap = np.asarray(Image.open(path).convert("RGBA"))
     ref = Renderer(rig).render(vals)
     assert snap.shape == (rig.canvas.height, rig.canvas.width, 4)
-    assert psnr(premultiply(snap), premultiply(ref)) >= MIN_PSNR
+    assert psnr(premultiply(snap), premultiply(ref), 1.0) >= MIN_PSNR
     assert not page_errors
     page.close()
 
+
+def wait_until(page, predicate: str, arg=None, timeout_s: float = 30.0) -> None:
+    """Check ``predicate`` once an animation frame until it holds. Playwright's own
+    ``wait_for_function`` polls inside the page by compiling the string with eval, which
+    the viewer's CSP (script-src 'self') refuses whenever the first check is false."""
+    deadline = time.monotonic() + timeout_s
+    while not page.evaluate(predicate, arg):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"still false after {timeout_s} s: {predicate}")
+        page.evaluate("() => new Promise((done) => requestAnimationFrame(() => done()))")
 
 def test_every_control(browser, example, page_errors):
     server, rig = example
@@ -235,7 +241,7 @@ def test_every_control(browser, example, page_errors):
     without = Rig(rig.canvas, [l for l in rig.layers if l.id != lid], rig.parameters,
                   [t for t in rig.tracks if t.layer != lid], rig.meta)
     ref = Renderer(without, size=max(view.shape[:2])).render_premultiplied()
-    assert psnr(view, ref) >= MIN_PSNR
+    assert psnr(view, ref, 1.0) >= MIN_PSNR
     page.click("#layers-none")
     assert canvas(page).max() == 0
     page.click("#layers-all")
@@ -263,10 +269,10 @@ def test_every_control(browser, example, page_errors):
     # waits on frames, not on the clock: software GL on a busy machine can be slow
     moved = "(v) => { const now = window.bunraku.values(); return now.ParamAngleX !== v.ParamAngleX && now.ParamAngleY !== v.ParamAngleY; }"
     a = values(page)
-    page.wait_for_function(moved, arg=a)
+    wait_until(page, moved, a)
     b = values(page)
-    page.wait_for_function(moved, arg=b)
-    page.wait_for_function("() => Number(document.getElementById('frame-ms').textContent) > 0")
+    wait_until(page, moved, b)
+    wait_until(page, "() => Number(document.getElementById('frame-ms').textContent) > 0")
     assert float(page.text_content("#draw-ms")) > 0
     assert float(page.text_content("#load-ms")) > 0
     page.keyboard.press("Space")
@@ -372,6 +378,6 @@ def test_a_real_imported_rig_poses_and_draws_like_python(browser, samples_dir, t
         page.evaluate("(v) => window.bunraku.setValues(v)", moved)
         view = downsample2(canvas(page).astype(np.float32) / 255)
         ref = Renderer(rig, size=max(view.shape[:2])).render_premultiplied(values(page))
-        assert psnr(view, ref) >= MIN_PSNR
+        assert psnr(view, ref, 1.0) >= MIN_PSNR
         page.close()
     assert not page_errors
