@@ -114,6 +114,51 @@ def test_loss_is_zero_at_the_target_and_positive_elsewhere():
         float(stage2_loss(u, s + 1, target, amp, valid)), rel=1e-5)
 
 
+def test_balanced_loss_weighs_a_few_moving_tokens_like_the_many_still_ones():
+    # One moving token among nine still ones (an eye blink): the token mean of Eq. 14
+    # barely charges for getting the moving token wrong; the balanced loss charges half.
+    T = 10
+    target = torch.zeros(1, T, 2)
+    target[0, 0] = torch.tensor([0.0, 0.03])
+    amp = torch.zeros(1, T)
+    amp[0, 0] = 0.03
+    valid = torch.ones(1, T, dtype=torch.bool)
+    a = amp.clamp(min=AMPLITUDE_FLOOR)
+    u, s = (target / a[..., None]).clamp(-1, 1), torch.log(a)
+    assert float(stage2_loss(u, s, target, amp, valid, balanced=True)) == pytest.approx(0.0, abs=1e-7)
+    wrong = s.clone()
+    wrong[0, 0] = torch.log(torch.tensor(AMPLITUDE_FLOOR))  # the moving token predicted still
+    gap = float(torch.log(torch.tensor(0.03 / AMPLITUDE_FLOOR)))
+    assert float(stage2_loss(u, wrong, target, amp, valid)) == pytest.approx(gap / T, rel=1e-5)
+    assert float(stage2_loss(u, wrong, target, amp, valid, balanced=True)) == pytest.approx(gap / 2, rel=1e-5)
+    # A still token has no direction to learn: the balanced loss ignores its direction.
+    u2 = u.clone()
+    u2[0, 5] = torch.tensor([0.7, -0.7])
+    assert float(stage2_loss(u2, s, target, amp, valid, balanced=True)) == pytest.approx(0.0, abs=1e-7)
+    # Padding counts for nothing.
+    valid[0, 5:] = False
+    assert float(stage2_loss(u, wrong, target, amp, valid, balanced=True)) == pytest.approx(gap / 2, rel=1e-5)
+
+
+def test_class_embedding_and_appearance_switches():
+    torch.manual_seed(0)
+    args = _inputs([3, 4])
+    cls_a, cls_b = torch.tensor([[0, 5]]), torch.tensor([[0, 9]])
+    with torch.no_grad():
+        plain = KeyposeTransformer(TINY).eval()
+        assert torch.equal(plain(*args, cls_a)[0], plain(*args, cls_b)[0])
+        m = KeyposeTransformer(dataclasses.replace(TINY, class_dim=8)).eval()
+        ua, ub = m(*args, cls_a)[0], m(*args, cls_b)[0]
+        assert not torch.allclose(ua, ub)
+        with pytest.raises(ValueError, match="layer_class"):
+            m(*args)
+        # Without the appearance term the features are not read at all.
+        blind = KeyposeTransformer(dataclasses.replace(TINY, appearance=False)).eval()
+        other = list(args)
+        other[4] = torch.randn_like(args[4])
+        assert blind.w_a is None and torch.equal(blind(*args)[0], blind(*other)[0])
+
+
 def test_checkpoint_round_trip_and_strict_loading(tmp_path):
     torch.manual_seed(0)
     cfg = dataclasses.replace(TINY, vocab_size=8)

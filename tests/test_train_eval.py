@@ -183,3 +183,33 @@ def test_cross_validation_scores_every_method_on_held_out_groups(example_rig, ex
     assert {"joint", "zero motion", "oracle: FFD 2x2 lattice"} <= set(res["methods"])
     assert all(s["characters"] == 2 for s in res["methods"].values())
     assert res["methods"]["oracle: FFD 2x2 lattice"]["cos_mean"] > 0.99
+
+
+def test_motion_prior_is_the_class_mean_and_travels_with_the_checkpoint(tmp_path, example_char):
+    from bunraku.animate.checkpoint import PRIOR, load, save
+    from bunraku.animate.prior import MotionPrior
+    from bunraku.errors import UserError
+    from bunraku.train.eval import ModelPredictor
+
+    c = example_char
+    prior = MotionPrior.fit([c])
+    again = MotionPrior.from_json(prior.to_json())
+    cm = B.ClassMean().fit([c])
+    for r in c.records:
+        v = prior.layer_vectors(c, r.param, r.qbar)
+        np.testing.assert_array_equal(v, again.layer_vectors(c, r.param, r.qbar))
+        np.testing.assert_array_equal(np.repeat(v, np.diff(c.starts), axis=0), cm.predict(c, r))
+    # A prior-taking model is trained with the prior of its training characters, saved with
+    # it, and refuses to load without it.
+    cfg = ModelConfig(d_model=32, n_blocks=1, appearance_dim=8, class_dim=4, motion_prior=True)
+    tc = TrainConfig(epochs=1, batch=4, lr=1e-3, max_vertices=8, max_tokens=100, balanced=True)
+    model, _ = train([c], list(VOCAB_8), cfg, tc, progress=False)
+    assert model.prior is not None
+    save(tmp_path / "ck", model, list(VOCAB_8), "test-encoder")
+    ck = load(tmp_path / "ck")
+    r = c.records[0]
+    np.testing.assert_allclose(ModelPredictor(ck.model, ck.vocab).predict(c, r),
+                               ModelPredictor(model, list(VOCAB_8)).predict(c, r), atol=1e-6)
+    (tmp_path / "ck" / PRIOR).unlink()
+    with pytest.raises(UserError, match="prior.json"):
+        load(tmp_path / "ck")

@@ -10,7 +10,8 @@ characters of a fold (``fit(train_characters)``); oracles read the artist's own 
 - ``ClassMean``: the mean displacement per (parameter, key, taxonomy subclass, coarse
   canvas region of the layer centre, 3 × 3 cells of the shared frame), backing off to
   (parameter, key, subclass), (parameter, key, class), then ``ConstantDirection``:
-  image-blind retrieval.
+  image-blind retrieval (``bunraku.animate.prior.MotionPrior``, which a model can also
+  take as an input).
 - ``CharacterMeanOracle``: the character's own single mean displacement per
   (parameter, key), applied to every vertex (the issue's 0.770 reference).
 - ``TranslationOracle``: each layer's own mean displacement (rigid translation).
@@ -30,24 +31,11 @@ from math import comb
 import numpy as np
 
 from bunraku.animate.model import ModelConfig
-from bunraku.rig.taxonomy import class_of
+from bunraku.animate.prior import MotionPrior
 from bunraku.train.dataset import Character, Record
 
-#: Moving-vertex gate of the metric (bunraku.train.eval.MOVE_GATE), repeated here to
-#: keep the baselines' statistics on exactly the scored vertices.
+#: The metric's moving-vertex gate, so the oracles' statistics use exactly the scored vertices.
 from bunraku.train.eval import MOVE_GATE
-
-
-def key_of(r: Record) -> tuple[str, float]:
-    """(parameter, normalised key rounded to 0.01): the unit baselines pool over."""
-    return (r.param, round(r.qbar, 2))
-
-
-def region_of(center: np.ndarray) -> int:
-    """Coarse canvas region (0..8, 3 × 3 over [-1, 1]²) of a layer centre."""
-    ix = int(np.clip((center[0] + 1.0) / (2.0 / 3.0), 0, 2))
-    iy = int(np.clip((center[1] + 1.0) / (2.0 / 3.0), 0, 2))
-    return iy * 3 + ix
 
 
 def per_layer_config(cfg: ModelConfig) -> ModelConfig:
@@ -76,68 +64,22 @@ class ConstantDirection:
     name = "constant direction per (p, key)"
 
     def fit(self, train: list[Character]) -> "ConstantDirection":
-        acc: dict[tuple, list] = {}
-        for c in train:
-            for r in c.records:
-                off = np.asarray(r.offsets, np.float64)
-                m = _moving(r)
-                if not m.any():
-                    continue
-                n = np.linalg.norm(off[m], axis=1)
-                a = acc.setdefault(key_of(r), [np.zeros(2), 0.0, 0])
-                a[0] += (off[m] / n[:, None]).sum(0)
-                a[1] += n.sum()
-                a[2] += int(m.sum())
-        self.table = {}
-        for k, (u, s, n) in acc.items():
-            d = u / max(np.linalg.norm(u), 1e-12)
-            self.table[k] = (d * (s / n)).astype(np.float32)
+        self.prior = MotionPrior.fit(train)
         return self
 
-    def vector(self, r: Record) -> np.ndarray:
-        return self.table.get(key_of(r), np.zeros(2, np.float32))
-
     def predict(self, c: Character, r: Record) -> np.ndarray:
-        return np.tile(self.vector(r), (len(c.vertices), 1))
+        return np.tile(self.prior.constant_vector(r.param, r.qbar), (len(c.vertices), 1))
 
 
 class ClassMean:
     name = "class mean (subclass x region)"
 
     def fit(self, train: list[Character]) -> "ClassMean":
-        self.fallback = ConstantDirection().fit(train)
-        acc: dict[tuple, list] = {}
-        for c in train:
-            lov = c.layer_of_vertex()
-            for r in c.records:
-                off = np.asarray(r.offsets, np.float64)
-                m = _moving(r)
-                k = key_of(r)
-                for li in np.unique(lov[m]):
-                    sel = m & (lov == li)
-                    s = off[sel].sum(0)
-                    cnt = int(sel.sum())
-                    sub = c.cls[li]
-                    for kk in ((k, sub, region_of(c.centers[li])), (k, sub), (k, class_of(sub))):
-                        a = acc.setdefault(kk, [np.zeros(2), 0])
-                        a[0] += s
-                        a[1] += cnt
-        self.table = {k: (s / n).astype(np.float32) for k, (s, n) in acc.items()}
+        self.prior = MotionPrior.fit(train)
         return self
 
     def predict(self, c: Character, r: Record) -> np.ndarray:
-        k = key_of(r)
-        out = np.zeros((len(c.vertices), 2), np.float32)
-        for li in range(c.n_layers):
-            sub = c.cls[li]
-            for kk in ((k, sub, region_of(c.centers[li])), (k, sub), (k, class_of(sub))):
-                if kk in self.table:
-                    vec = self.table[kk]
-                    break
-            else:
-                vec = self.fallback.vector(r)
-            out[c.starts[li] : c.starts[li + 1]] = vec
-        return out
+        return np.repeat(self.prior.layer_vectors(c, r.param, r.qbar), np.diff(c.starts), axis=0)
 
 
 class CharacterMeanOracle:

@@ -3,6 +3,8 @@
 - ``model.safetensors``: the trained weights (no optimiser state),
 - ``vocab.json``: the parameter vocabulary, a list whose order is the embedding index,
 - ``architecture.json``: ``{"model": ModelConfig fields, "encoder": spec, ...}``,
+- ``prior.json``: the fitted motion prior, for a model that takes one
+  (``ModelConfig.motion_prior``; ``bunraku.animate.prior``),
 - ``MODEL_CARD.md``: per-parameter quality, training data and licence categories, and the
   command that reproduces it.
 
@@ -26,12 +28,14 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from bunraku.animate.model import KeyposeTransformer, ModelConfig
+from bunraku.animate.prior import MotionPrior
 from bunraku.errors import UserError
 
 WEIGHTS = "model.safetensors"
 VOCAB = "vocab.json"
 ARCH = "architecture.json"
 CARD = "MODEL_CARD.md"
+PRIOR = "prior.json"
 
 #: The checkpoint committed with the package.
 DEFAULT_DIR = Path(__file__).resolve().parent / "weights"
@@ -71,6 +75,10 @@ def save(
         (tmp / ARCH).write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
         if card is not None:
             (tmp / CARD).write_text(card)
+        if model.cfg.motion_prior:
+            if model.prior is None:
+                raise ValueError("the model takes a motion prior but has none fitted")
+            (tmp / PRIOR).write_text(model.prior.to_json())
         if path.exists():
             shutil.rmtree(path)
         os.replace(tmp, path)
@@ -116,6 +124,15 @@ def load(path: Path | str | None = None, device: str | torch.device = "cpu") -> 
             f"the architecture record needs {tuple(expected[k].shape)} ({len(bad)} mismatched)"
         )
     model.load_state_dict(tensors, strict=True)
+    has_prior = (path / PRIOR).is_file()
+    if cfg.motion_prior != has_prior:
+        raise UserError(f"{path}: the architecture record {'needs' if cfg.motion_prior else 'has no use for'} "
+                        f"{PRIOR}, which is {'missing' if cfg.motion_prior else 'present'}")
+    if has_prior:
+        try:
+            model.prior = MotionPrior.from_json((path / PRIOR).read_text())
+        except (ValueError, KeyError, TypeError) as e:
+            raise UserError(f"{path / PRIOR}: unreadable motion prior ({e})") from None
     model.to(device).eval()
     return Checkpoint(model, [str(v) for v in vocab], str(record.get("encoder", "")), record, path)
 

@@ -66,7 +66,8 @@ def predict_passes(
     device = device or next(ckpt.model.parameters()).device
     out = []
     for pid, qbar in passes:
-        s = make_sample(character, ckpt.vocab.index(pid), qbar)
+        prior = ckpt.model.prior.layer_vectors(character, pid, qbar) if ckpt.model.prior is not None else None
+        s = make_sample(character, ckpt.vocab.index(pid), qbar, prior=prior)
         batch = collate([s], device)
         with autocast(device, bf16):
             u, lg = ckpt.model(*(batch[k] for k in MODEL_INPUTS))
@@ -93,8 +94,11 @@ def animate_rig(
     (only meaningful when the meshes are the input's own). ``timings``, if given,
     receives the seconds spent in "features" and "forwards"."""
     t0 = time.perf_counter()
-    cache = cache or FeatureCache(get_encoder(ckpt.encoder))
-    feats = cache.features([l.texture for l in rig.layers])
+    if ckpt.model.cfg.appearance:
+        cache = cache or FeatureCache(get_encoder(ckpt.encoder))
+        feats = cache.features([l.texture for l in rig.layers])
+    else:
+        feats = np.zeros((len(rig.layers), 0), np.float32)
     character = character_from_rig(rig, rig.meta.get("name", "input"), feats, with_records=False)
     t1 = time.perf_counter()
     plan = keypose_plan(rig, ckpt.vocab)

@@ -12,6 +12,18 @@ key-padding mask so batched characters never see each other, attention through
 model). ``per_layer=True`` adds the block-diagonal constraint of Eq. 11 (a token attends
 only to its own layer): the paper's per-layer baseline, identical in every other respect.
 Heads (Eqs. 12-13): ``u = tanh(f_dir(H))``, ``s = f_mag(H)``, ``Δv = u·exp(s)``.
+
+Beyond the paper (off in its configuration): ``class_dim > 0`` adds the layer's taxonomy
+subclass embedding ``e_cls(c_i)`` to the bracket of Eq. 10. Our layers always carry a
+subclass (PSD names, the decomposer, the importer), and with ~20 training characters the
+network otherwise has to rediscover "this small layer is an eye" from appearance alone.
+``motion_prior`` adds the layer's class-mean prior displacement at this (parameter, key)
+(``bunraku.animate.prior.MotionPrior``, fitted on the training characters, divided by
+``PRIOR_SCALE``): the network refines the average rig's motion rather than learning it.
+The fitted prior travels with the model as ``model.prior`` (a checkpoint's
+``prior.json``). ``appearance=False`` drops ``W_a·φ``: measured on our ~20 training
+characters, the frozen encoder's features let the network tell training characters apart
+and lowered held-out scores (docs/stage2.md).
 """
 
 from __future__ import annotations
@@ -23,6 +35,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from bunraku.rig.taxonomy import SUBCLASS_IDS
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -31,7 +45,11 @@ class ModelConfig:
     width (384 = DINOv2-small as in the paper; EfficientNet-Lite0 gives 1280).
     ``layer_slots`` rows of the layer-identity table: layer ``i`` of an ``N``-layer
     character uses row ``i`` when ``N <= layer_slots`` and row ``floor(i*slots/N)``
-    otherwise (its relative depth), so any layer count runs on the same weights."""
+    otherwise (its relative depth), so any layer count runs on the same weights.
+    ``class_dim`` width of the taxonomy-subclass embedding (0 = none, the paper's token);
+    ``motion_prior`` adds the layer's class-mean prior displacement
+    (``bunraku.animate.prior``) to the token (off in the paper's token);
+    ``appearance=False`` drops the ``W_a·φ`` term (no encoder runs at inference)."""
 
     vocab_size: int = 8
     d_model: int = 256
@@ -46,6 +64,9 @@ class ModelConfig:
     appearance_dim: int = 384
     head_layers: int = 3
     per_layer: bool = False
+    class_dim: int = 0
+    motion_prior: bool = False
+    appearance: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -112,11 +133,14 @@ class KeyposeTransformer(nn.Module):
             raise ValueError("d_model must be divisible by n_heads")
         self.cfg = cfg
         d = cfg.d_model
-        geo = 2 * (1 + 2 * cfg.pos_freqs) + cfg.par_dim + (1 + 2 * cfg.key_freqs) + cfg.lay_dim
+        geo = (2 * (1 + 2 * cfg.pos_freqs) + cfg.par_dim + (1 + 2 * cfg.key_freqs) + cfg.lay_dim
+               + cfg.class_dim + (2 if cfg.motion_prior else 0))
         self.e_par = nn.Embedding(cfg.vocab_size, cfg.par_dim)
         self.e_lay = nn.Embedding(cfg.layer_slots, cfg.lay_dim)
+        self.e_cls = nn.Embedding(len(SUBCLASS_IDS), cfg.class_dim) if cfg.class_dim else None
+        self.prior = None  # a MotionPrior when cfg.motion_prior (not a weight: fitted data)
         self.w_v = nn.Linear(geo, d)
-        self.w_a = nn.Linear(cfg.appearance_dim, d)
+        self.w_a = nn.Linear(cfg.appearance_dim, d) if cfg.appearance else None
         self.blocks = nn.ModuleList(Block(d, cfg.n_heads, cfg.mlp_ratio) for _ in range(cfg.n_blocks))
         self.ln_f = nn.LayerNorm(d)
         self.f_dir = _head(d, 2, cfg.head_layers)
@@ -142,28 +166,38 @@ class KeyposeTransformer(nn.Module):
         layer_features: torch.Tensor,
         param: torch.Tensor,
         qbar: torch.Tensor,
+        layer_class: torch.Tensor | None = None,
+        layer_prior: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """vertices (B, T, 2) shared frame; token_layer (B, T) long, the token's layer
         position (0 = back) in its character; valid (B, T) bool, False on padding;
         n_layers (B,) long; layer_features (B, Lmax, A) appearance φ per layer position;
-        param (B,) long vocabulary index; qbar (B,) normalised keypose in [-1, 1].
-        Returns u (B, T, 2) in [-1, 1] and s (B, T) log amplitude (frame units)."""
+        param (B,) long vocabulary index; qbar (B,) normalised keypose in [-1, 1];
+        layer_class (B, Lmax) long index into ``SUBCLASS_IDS`` per layer position (used
+        only when ``class_dim > 0``); layer_prior (B, Lmax, 2) the prior displacement per
+        layer position divided by ``PRIOR_SCALE`` (used only with ``motion_prior``). Returns u (B, T, 2) in [-1, 1] and s (B, T) log amplitude (frame units)."""
         b, t, _ = vertices.shape
         tl = token_layer.clamp(min=0)
         slot = layer_slot(tl, n_layers[:, None], self.cfg.layer_slots)
-        geo = torch.cat(
-            [
-                fourier(vertices, self.cfg.pos_freqs),
-                self.e_par(param)[:, None, :].expand(b, t, -1),
-                fourier(qbar[:, None, None].expand(b, t, 1), self.cfg.key_freqs),
-                self.e_lay(slot),
-            ],
-            dim=-1,
-        )
-        app = torch.gather(
-            layer_features, 1, tl[:, :, None].expand(b, t, layer_features.shape[-1])
-        )
-        h = self.w_v(geo) + self.w_a(app)
+        parts = [
+            fourier(vertices, self.cfg.pos_freqs),
+            self.e_par(param)[:, None, :].expand(b, t, -1),
+            fourier(qbar[:, None, None].expand(b, t, 1), self.cfg.key_freqs),
+            self.e_lay(slot),
+        ]
+        if self.e_cls is not None:
+            if layer_class is None:
+                raise ValueError("this model embeds layer classes: pass layer_class")
+            parts.append(self.e_cls(torch.gather(layer_class, 1, tl)))
+        if self.cfg.motion_prior:
+            if layer_prior is None:
+                raise ValueError("this model takes a motion prior: pass layer_prior")
+            parts.append(torch.gather(layer_prior, 1, tl[:, :, None].expand(b, t, 2)))
+        geo = torch.cat(parts, dim=-1)
+        h = self.w_v(geo)
+        if self.w_a is not None:
+            app = torch.gather(layer_features, 1, tl[:, :, None].expand(b, t, layer_features.shape[-1]))
+            h = h + self.w_a(app)
         mask = self.attention_mask(valid, token_layer)
         for blk in self.blocks:
             h = blk(h, mask)
@@ -192,12 +226,22 @@ def stage2_loss(
     valid: torch.Tensor,
     rho: float = 0.0,
     lambda_a: float = 1.0,
+    balanced: bool = False,
 ) -> torch.Tensor:
     """Eq. 14. target (B, T, 2) artist Δv; amplitude (B, T) the peak |Δv|_∞ of the
     token's layer at this (p, q) over the layer's full vertex set; valid (B, T).
     L1 on the normalised direction ū = clip(Δv/a, -1, 1) and on log a, masked to real
-    tokens, per-layer weight w ∝ a^ρ normalised to unit mean over the real tokens."""
+    tokens, per-layer weight w ∝ a^ρ normalised to unit mean over the real tokens.
+
+    ``balanced`` (ours, not the paper's): a parameter such as an eye blink moves a few
+    small layers and leaves most tokens still, so the token mean of Eq. 14 is won by
+    predicting "still" everywhere (measured: eye and mouth amplitudes collapsed to the
+    floor). Balanced, each sample counts once; its direction term is the mean over the
+    tokens of moving layers only (a still layer has no direction to learn) and its
+    amplitude term the average of the moving-token and still-token means."""
     a = amplitude.clamp(min=AMPLITUDE_FLOOR)
+    if balanced:
+        return _balanced_loss(u, s, target, a, valid, lambda_a)
     ubar = (target / a[..., None]).clamp(-1.0, 1.0)
     m = valid.to(u.dtype)
     if rho:
@@ -209,6 +253,27 @@ def stage2_loss(
     l_dir = ((u - ubar).abs().sum(-1) * w).sum() / n
     l_mag = ((s - torch.log(a)).abs() * w).sum() / n
     return l_dir + lambda_a * l_mag
+
+
+#: A layer counts as moving for the balanced loss above ten times the amplitude floor.
+MOVING_AMPLITUDE = 10 * AMPLITUDE_FLOOR
+
+
+def _balanced_loss(u, s, target, a, valid, lambda_a):
+    ubar = (target / a[..., None]).clamp(-1.0, 1.0)
+    m = valid.to(u.dtype)
+    moving = m * (a > MOVING_AMPLITUDE).to(u.dtype)
+    still = m - moving
+
+    def per_sample_mean(x, w):
+        return (x * w).sum(-1) / w.sum(-1).clamp(min=1)
+
+    l_dir = per_sample_mean((u - ubar).abs().sum(-1), moving)
+    err = (s - torch.log(a)).abs()
+    has_m = (moving.sum(-1) > 0).to(u.dtype)
+    has_s = (still.sum(-1) > 0).to(u.dtype)
+    l_mag = (per_sample_mean(err, moving) * has_m + per_sample_mean(err, still) * has_s) / (has_m + has_s).clamp(min=1)
+    return (l_dir + lambda_a * l_mag).mean()
 
 
 def count_parameters(model: nn.Module) -> int:

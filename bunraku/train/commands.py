@@ -39,7 +39,8 @@ def _model_cfg(args, feature_dim: int, vocab: list[str]):
     from bunraku.animate.model import ModelConfig
 
     cfg = ModelConfig(vocab_size=len(vocab), d_model=args.d_model, n_blocks=args.blocks,
-                      n_heads=args.heads, appearance_dim=feature_dim)
+                      n_heads=args.heads, appearance_dim=feature_dim, class_dim=args.class_dim,
+                      motion_prior=args.motion_prior, appearance=not args.no_appearance)
     if getattr(args, "variant", "joint") == "per-layer":
         cfg = B.per_layer_config(cfg)
     elif getattr(args, "variant", "joint") == "coord-mlp":
@@ -51,7 +52,8 @@ def _train_cfg(args):
     from bunraku.train.loop import TrainConfig
 
     return TrainConfig(epochs=args.epochs, lr=args.lr, batch=args.batch, seed=args.seed,
-                       bf16=args.bf16, rho=args.rho, max_steps=args.max_steps, threads=args.threads,
+                       bf16=args.bf16, rho=args.rho, balanced=args.balanced_loss,
+                       max_steps=args.max_steps, threads=args.threads,
                        max_vertices=args.max_vertices, max_layers=args.max_layers,
                        max_tokens=args.max_tokens)
 
@@ -68,13 +70,20 @@ def model_card(name: str, record: dict, manifests: list[dict], results: dict | N
         cats.setdefault(c.get("licence", "unknown"), []).append(c["name"])
     lines = [
         f"# Stage 2 checkpoint `{name}`", "",
-        "Joint multi-layer keypose transformer (paper §3.4): one token per mesh vertex of every",
-        "layer, one forward pass per (parameter, keypose), Δv = tanh(f_dir)·exp(f_mag).", "",
+        *(["Joint multi-layer keypose transformer (paper §3.4): one token per mesh vertex of every",
+            "layer, one forward pass per (parameter, keypose), Δv = tanh(f_dir)·exp(f_mag).", ""]
+          if m["n_blocks"] else
+          ["The keypose model without attention blocks (the paper's coordinate-MLP baseline",
+           "configuration): each vertex token goes from its embedding straight to the heads,",
+           "one forward pass per (parameter, keypose), Δv = tanh(f_dir)·exp(f_mag).", ""]),
         "## Architecture", "",
         f"- d={m['d_model']}, {m['n_blocks']} blocks, {m['n_heads']} heads, MLP ×{m['mlp_ratio']}, "
         f"{m['head_layers']}-layer heads, {record.get('parameters', '?'):,} parameters"
         + (" (block-diagonal per-layer variant)" if m.get("per_layer") else ""),
-        f"- appearance encoder: `{record['encoder']}` ({m['appearance_dim']}-d, frozen, mean-pooled)",
+        (f"- appearance encoder: `{record['encoder']}` ({m['appearance_dim']}-d, frozen, mean-pooled)"
+         if m.get("appearance", True) else "- no appearance term (W_a·φ left out; no encoder runs)"),
+        *([f"- layer-subclass embedding: {m['class_dim']}-d"] if m.get("class_dim") else []),
+        *(["- input: the class-mean motion prior of each layer (prior.json)"] if m.get("motion_prior") else []),
         f"- vocabulary ({m['vocab_size']} parameters, list order = embedding index): see vocab.json", "",
         "## Training data", "",
         f"{len(chars)} characters in {len({c['group'] for c in chars})} same-character groups; "
@@ -130,11 +139,11 @@ def _train(args) -> int:
     work = out.with_name(out.name + ".work")
     model, info = train(chars, vocab, cfg, _train_cfg(args), out_dir=work, resume=args.resume, init=init)
     results = json.loads(Path(args.card_results).read_text()) if args.card_results else None
-    record_extra = {"name": out.name, "parameters": count_parameters(model), "training": info,
+    record_extra = {"name": args.name or out.name, "parameters": count_parameters(model), "training": info,
                     "support": support(chars, vocab), "packs": [m.get("mesh") for m in manifests]}
     command = "bunraku " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if args.command_line is None else args.command_line
     record = {"model": cfg.to_dict(), "encoder": manifests[0]["encoder"], **record_extra}
-    card = model_card(out.name, record, manifests, results, command)
+    card = model_card(args.name or out.name, record, manifests, results, command)
     save(out, model, vocab, manifests[0]["encoder"], record_extra, card, overwrite=True)
     (out / "train_log.csv").write_bytes((work / "train_log.csv").read_bytes())
     print(f"wrote {out} ({info['steps']} steps, {info['seconds']} s, final loss {info['final_loss']:.4f})")
@@ -217,6 +226,14 @@ def _model_options(p) -> None:
     p.add_argument("--lr", type=float, default=2e-4, help="AdamW learning rate (default 2e-4)")
     p.add_argument("--batch", type=int, default=8, help="characters per step (default 8)")
     p.add_argument("--rho", type=float, default=0.0, help="amplitude weighting exponent ρ (default 0)")
+    p.add_argument("--class-dim", type=int, default=0,
+                   help="width of the layer-subclass embedding added to each token (default 0: the paper's token)")
+    p.add_argument("--motion-prior", action="store_true",
+                   help="give each token its layer's class-mean prior displacement (bunraku.animate.prior)")
+    p.add_argument("--no-appearance", action="store_true",
+                   help="leave out the appearance term W_a·φ (no encoder at inference)")
+    p.add_argument("--balanced-loss", action="store_true",
+                   help="weigh moving and still layers alike in the loss (see bunraku.animate.model.stage2_loss)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
@@ -238,6 +255,7 @@ def register(sub) -> None:
     p.add_argument("--warm-start", default=None, metavar="CKPT",
                    help="initialise from a checkpoint (parameter rows copied by name)")
     p.add_argument("--resume", action="store_true", help="continue from CKPT_DIR.work/train_state.pt")
+    p.add_argument("--name", default=None, help="checkpoint name in its record and card (default: the folder name)")
     p.add_argument("--card-results", default=None, metavar="JSON",
                    help="bunraku eval --cv --json output to put in the model card")
     p.add_argument("--command-line", default=None, help=argparse_hidden())

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bunraku.animate.prior import PRIOR_SCALE
 from bunraku.errors import UserError
 from bunraku.rig.model import Rig
 from bunraku.rig.parameters import canonical_id
@@ -297,6 +298,8 @@ class Sample:
     qbar: float
     target: np.ndarray
     amplitude: np.ndarray
+    classes: np.ndarray  # (len(layers),) index into SUBCLASS_IDS
+    prior: np.ndarray  # (len(layers), 2) prior displacement / PRIOR_SCALE (zeros without one)
 
 
 def layer_amplitudes(c: Character, offsets: np.ndarray) -> np.ndarray:
@@ -317,11 +320,13 @@ def make_sample(
     max_vertices: int | None = None,
     max_layers: int | None = None,
     max_tokens: int | None = None,
+    prior: np.ndarray | None = None,
 ) -> Sample:
     """Build a model input. With ``rng`` and caps (training), keep at most ``max_layers``
     random layers (in stack order) and at most ``max_vertices`` random vertices of each,
     lowering the per-layer cap until the total is within ``max_tokens``. Without them
-    (inference, evaluation) every vertex of every layer is a token."""
+    (inference, evaluation) every vertex of every layer is a token. ``prior`` (L, 2):
+    each layer's motion-prior displacement (frame units) for a model that takes one."""
     L = c.n_layers
     counts = np.diff(c.starts)
     layers = np.arange(L)
@@ -353,6 +358,9 @@ def make_sample(
         layer_pos=pos_a, layers=layers, vidx=vidx_a,
         features=np.asarray(c.features[layers], np.float32),
         param=int(param), qbar=float(qbar), target=target, amplitude=amp,
+        classes=np.array([_CLASS_INDEX[c.cls[li]] for li in layers], np.int64),
+        prior=(np.zeros((len(layers), 2), np.float32) if prior is None
+               else (np.asarray(prior, np.float32)[layers] / PRIOR_SCALE)),
     )
 
 
@@ -368,22 +376,28 @@ def collate(samples: list[Sample], device="cpu") -> dict:
     tl = np.full((B, T), -1, np.int64)
     valid = np.zeros((B, T), bool)
     feats = np.zeros((B, Lm, A), np.float32)
+    lcls = np.zeros((B, Lm), np.int64)
+    lpri = np.zeros((B, Lm, 2), np.float32)
     tgt = np.zeros((B, T, 2), np.float32)
     amp = np.zeros((B, T), np.float32)
     for i, s in enumerate(samples):
         n = len(s.vertices)
         v[i, :n], tl[i, :n], valid[i, :n] = s.vertices, s.layer_pos, True
         feats[i, : len(s.layers)] = s.features
+        lcls[i, : len(s.layers)] = s.classes
+        lpri[i, : len(s.layers)] = s.prior
         tgt[i, :n], amp[i, :n] = s.target, s.amplitude
     t = lambda x: torch.from_numpy(x).to(device)  # noqa: E731
     return {
         "vertices": t(v), "token_layer": t(tl), "valid": t(valid),
         "n_layers": torch.tensor([len(s.layers) for s in samples], device=device),
-        "layer_features": t(feats),
+        "layer_features": t(feats), "layer_class": t(lcls), "layer_prior": t(lpri),
         "param": torch.tensor([s.param for s in samples], device=device),
         "qbar": torch.tensor([s.qbar for s in samples], dtype=torch.float32, device=device),
         "target": t(tgt), "amplitude": t(amp),
     }
 
 
-MODEL_INPUTS = ("vertices", "token_layer", "valid", "n_layers", "layer_features", "param", "qbar")
+MODEL_INPUTS = ("vertices", "token_layer", "valid", "n_layers", "layer_features", "param", "qbar",
+                "layer_class", "layer_prior")
+_CLASS_INDEX = {c: i for i, c in enumerate(SUBCLASS_IDS)}

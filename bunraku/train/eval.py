@@ -155,7 +155,8 @@ class ModelPredictor:
         from bunraku.train.dataset import MODEL_INPUTS, collate, make_sample
 
         dev = next(self.model.parameters()).device
-        s = make_sample(c, self.vocab.index(r.param), r.qbar)
+        prior = self.model.prior.layer_vectors(c, r.param, r.qbar) if self.model.prior is not None else None
+        s = make_sample(c, self.vocab.index(r.param), r.qbar, prior=prior)
         b = collate([s], dev)
         was = self.model.training
         self.model.eval()

@@ -38,6 +38,7 @@ class TrainConfig:
     max_layers: int = 48
     max_tokens: int = 1200
     rho: float = 0.0
+    balanced: bool = False  # stage2_loss(balanced=True): moving and still layers weigh alike
     seed: int = 0
     bf16: bool = False
     threads: int | None = None
@@ -114,6 +115,11 @@ def train(
     items = training_items(characters, vocab)
     if not items:
         raise ValueError("no training records for this vocabulary")
+    if model_cfg.motion_prior:
+        # Fitted on exactly the training characters (a resumed run refits the same one).
+        from bunraku.animate.prior import MotionPrior
+
+        model.prior = init.prior if init is not None and init.prior is not None else MotionPrior.fit(characters)
     if init is None:
         # Start the log-amplitude head at the training median of log a_i, so the first
         # steps are not spent moving a scalar by ~5 and the trunk learns directions sooner.
@@ -122,6 +128,11 @@ def train(
     model.to(dev).train()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     pidx = {p: i for i, p in enumerate(vocab)}
+    priors = {}
+    if model.prior is not None:
+        for ci, ri in items:
+            r = characters[ci].records[ri]
+            priors[(ci, ri)] = model.prior.layer_vectors(characters[ci], r.param, r.qbar)
     start_epoch, step = 0, 0
     state_path = out_dir / STATE if out_dir else None
     if resume and state_path and state_path.is_file():
@@ -150,13 +161,15 @@ def train(
             for ci, ri in items:
                 c, r = characters[ci], characters[ci].records[ri]
                 samples.append(make_sample(c, pidx[r.param], r.qbar, r.offsets, rng,
-                                           cfg.max_vertices, cfg.max_layers, cfg.max_tokens))
+                                           cfg.max_vertices, cfg.max_layers, cfg.max_tokens,
+                                           priors.get((ci, ri))))
             for idx in _batches(samples, cfg.batch, rng):
                 t0 = time.perf_counter()
                 b = collate([samples[j] for j in idx], dev)
                 with autocast(dev, cfg.bf16):
                     u, s = model(*(b[k] for k in MODEL_INPUTS))
-                loss = stage2_loss(u.float(), s.float(), b["target"], b["amplitude"], b["valid"], cfg.rho)
+                loss = stage2_loss(u.float(), s.float(), b["target"], b["amplitude"], b["valid"], cfg.rho,
+                                   balanced=cfg.balanced)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

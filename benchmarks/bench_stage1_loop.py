@@ -1,0 +1,178 @@
+"""End to end: a held-out character's rendered loops, rigged by us, against its true rig.
+
+    .venv/bin/python benchmarks/bench_stage1_loop.py [--samples DIR] [--cache DIR] [--frames 12]
+
+For each held-out rig (``corpus.HELD_OUT_GROUPS`` and the third-party samples, never
+trained on by Stage 1; the third-party ones are never trained on by Stage 2 either) its
+rest pose is rendered at 512 px over white: that image is the illustration. It is rigged
+four ways and every rig plays the same loops (rest -> max -> rest -> min -> rest of each
+preview parameter the rigs share, ``--frames`` frames each), scored frame by frame
+against the true rig's loop (PSNR and SSIM over white):
+
+- ``still image``: the illustration itself held still, the floor any motion must beat;
+- ``single layer + Stage 2``: the trivial stack through the shipped Stage 2;
+- ``learned Stage 1 + Stage 2``: ``bunraku rig illustration.png``;
+- ``true layers + Stage 2``: the ground-truth parts at rest (``corpus.gt_stack``)
+  through the same Stage 2: the upper bound for any decomposer with this Stage 2 (the
+  paper's App. "Cross-Decomposer").
+
+Frame 0 of every loop is the rest pose: its scores are the paper's rest-pose control
+(how well the rig reproduces the illustration before anything moves). Also times
+``bunraku rig`` on a 1024 px illustration end to end (read, decompose, mesh, Stage 2,
+write the bundle; median of 3) against the same run from the true layers (no Stage 1)
+as the baseline. Needs the Live2D samples (``../shared/data``); writes
+``out/bench_stage1_loop.json`` and a contact sheet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from skimage.metrics import structural_similarity  # noqa: E402
+
+from bunraku.animate.checkpoint import load as load_checkpoint  # noqa: E402
+from bunraku.animate.commands import PREVIEW_PARAMS, rig_from_stack, run_animate  # noqa: E402
+from bunraku.animate.infer import animate_rig  # noqa: E402
+from bunraku.bench.image import psnr  # noqa: E402
+from bunraku.decompose.flat import decompose_image, make_decomposer  # noqa: E402
+from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, import_samples  # noqa: E402
+from bunraku.decompose import write_stack  # noqa: E402
+from bunraku.render import Renderer, loop_values  # noqa: E402
+
+SIZE = 512
+WHITE = (255, 255, 255)
+
+
+def loop_frames(rig, params: list[str], frames: int) -> list[np.ndarray]:
+    """RGB frames (over white) of each parameter's loop, one after another."""
+    r = Renderer(rig, SIZE)
+    try:
+        return [r.render(v, WHITE)[..., :3] for p in params for v in loop_values(rig, p, frames)]
+    finally:
+        r.release()
+
+
+def frame_scores(pred: list[np.ndarray], true: list[np.ndarray], frames: int) -> dict:
+    """PSNR / SSIM at rest (frame 0 of the first loop) and over the animated frames (those
+    whose loop phase is away from rest): PSNR of their pooled squared error, mean SSIM."""
+    def ssim(a, b):
+        return float(structural_similarity(a, b, win_size=7, channel_axis=2, data_range=255))
+
+    moving = [i for i in range(len(true)) if abs(np.sin(2.0 * np.pi * (i % frames) / frames)) > 0.01]
+    pooled = np.stack([pred[i] for i in moving]).astype(np.float64)
+    return {"rest_psnr": psnr(pred[0], true[0], 255.0), "rest_ssim": ssim(pred[0], true[0]),
+            "anim_psnr": psnr(pooled, np.stack([true[i] for i in moving]), 255.0),
+            "anim_ssim": float(np.mean([ssim(pred[i], true[i]) for i in moving]))}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--samples", type=Path, default=REPO.parent / "shared/data/live2d-samples/cubism3")
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/bunraku-decomp"))
+    ap.add_argument("--checkpoint", type=Path, default=None, help="Stage 2 checkpoint (default: shipped)")
+    ap.add_argument("--frames", type=int, default=12, help="frames per parameter loop (default 12)")
+    ap.add_argument("--out", type=Path, default=REPO / "out")
+    ap.add_argument("--limit", type=int, default=None)
+    args = ap.parse_args()
+    if not args.samples.is_dir():
+        print(f"{args.samples} is absent: this benchmark needs the Live2D samples")
+        return 0
+    ckpt = load_checkpoint(args.checkpoint)
+    rigs = import_samples(args.samples, args.cache / "bundles")
+    held = [r for r in rigs if r.group in HELD_OUT_GROUPS or not r.original][: args.limit]
+    decomposers = {"single layer + Stage 2": make_decomposer("single"),
+                   "learned Stage 1 + Stage 2": make_decomposer("learned")}
+    methods = ["still image", *decomposers, "true layers + Stage 2"]
+    cases, sheet = [], []
+    for cr in held:
+        true_rig = cr.rig
+        rest = true_rig.rest_values()
+        image = Renderer(true_rig, SIZE).render(rest, WHITE)
+        stacks = {n: decompose_image(image, d) for n, d in decomposers.items()}
+        stacks["true layers + Stage 2"] = gt_stack(true_rig, rest, SIZE)
+        rigs_by = {}
+        for n, st in stacks.items():
+            base, static, _ = rig_from_stack(st)
+            rigs_by[n] = animate_rig(base, ckpt, static)
+        ids = {p.id for p in true_rig.parameters}
+        params = [p for p in PREVIEW_PARAMS if p in ids and all(
+            p in {q.id for q in r.parameters} for r in rigs_by.values())]
+        truth = loop_frames(true_rig, params, args.frames)
+        case = {"rig": f"{cr.folder}/{cr.name}", "stage2_trained_on_it": cr.original,
+                "params": params, "layers": {n: len(r.layers) for n, r in rigs_by.items()}}
+        case["still image"] = frame_scores([image[..., :3]] * len(truth), truth, args.frames)
+        shown = {}
+        for n, r in rigs_by.items():
+            pred = loop_frames(r, params, args.frames)
+            case[n] = frame_scores(pred, truth, args.frames)
+            shown[n] = pred
+        cases.append(case)
+        print(f"{case['rig']}: " + "  ".join(
+            f"{n}: rest {case[n]['rest_psnr']:.1f} dB anim {case[n]['anim_psnr']:.1f} dB / {case[n]['anim_ssim']:.3f}"
+            for n in methods), flush=True)
+        k = args.frames // 4  # the first loop's extreme (max) frame
+        sheet.append([truth[k], *(shown[n][k] for n in rigs_by)])
+
+    summary = {}
+    for label, keep in (("held-out from Stage 1 only (Stage 2 trained on them)", lambda c: c["stage2_trained_on_it"]),
+                        ("third-party (never trained on by either stage)", lambda c: not c["stage2_trained_on_it"]),
+                        ("all", lambda c: True)):
+        sel = [c for c in cases if keep(c)]
+        if sel:
+            summary[label] = {m: {f: float(np.median([c[m][f] for c in sel]))
+                                  for f in ("rest_psnr", "rest_ssim", "anim_psnr", "anim_ssim")}
+                              | {"cases": len(sel)} for m in methods}
+    timing = _timing(held[0], ckpt) if held else {}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench_stage1_loop.json").write_text(json.dumps(
+        {"summary": summary, "timing_s": timing, "cases": cases, "frames": args.frames}, indent=1))
+    if sheet:
+        rows = [np.concatenate(r, 1) for r in sheet]
+        w = max(r.shape[1] for r in rows)
+        rows = [np.pad(r, ((0, 0), (0, w - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+        Image.fromarray(np.concatenate(rows, 0)).resize((w // 2, sum(r.shape[0] for r in rows) // 2)).save(
+            args.out / "bench_stage1_loop_sheet.png")
+    for label, per in summary.items():
+        print(f"\n## {label} ({next(iter(per.values()))['cases']} rigs; medians)")
+        print("| method | rest PSNR | rest SSIM | animated PSNR | animated SSIM |\n|---|---|---|---|---|")
+        for m, s in per.items():
+            print(f"| {m} | {s['rest_psnr']:.2f} | {s['rest_ssim']:.3f} | {s['anim_psnr']:.2f} | {s['anim_ssim']:.3f} |")
+    print(f"\n`bunraku rig` on a 1024 px illustration, median of 3 (s): {timing}")
+    return 0
+
+
+def _timing(cr, ckpt) -> dict:
+    """Seconds for ``bunraku rig`` on a 1024 px PNG (read, Stage 1, mesh, Stage 2, write)
+    and, as the baseline, on the same character's true layers (no Stage 1)."""
+    image = Renderer(cr.rig, 1024).render(cr.rig.rest_values(), WHITE)
+    with tempfile.TemporaryDirectory() as tmp:
+        png = Path(tmp) / "illustration.png"
+        Image.fromarray(image).save(png)
+        layers = Path(tmp) / "layers"
+        write_stack(gt_stack(cr.rig, cr.rig.rest_values(), 1024), layers)
+        out = {"image": f"{image.shape[1]}x{image.shape[0]}"}
+        for name, src in (("flat illustration (Stage 1 + 2)", png), ("true layers (Stage 2 only)", layers)):
+            ts = []
+            for i in range(3):
+                t = time.perf_counter()
+                run_animate(src, Path(tmp) / f"{src.stem}{i}.bunraku", ckpt.path)
+                ts.append(time.perf_counter() - t)
+            out[name] = round(statistics.median(ts), 2)
+    out["ratio flat / layers"] = round(out["flat illustration (Stage 1 + 2)"] / out["true layers (Stage 2 only)"], 2)
+    return out
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
