@@ -184,7 +184,9 @@ def test_cli_serves_prints_the_url_and_stops_cleanly_on_sigint(bundle):
         assert r.status == 200 and json.loads(r.read())["asset"]["format"] == "bunraku"
         c.close()
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=10)
+        # Generous: once, on a loaded shared host, the clean stop took longer than 10 s
+        # (not reproduced in 5 reruns); a hang still fails.
+        out, err = p.communicate(timeout=60)
     finally:
         if p.poll() is None:
             p.kill()
