@@ -172,6 +172,9 @@ def test_cli_serves_prints_the_url_and_stops_cleanly_on_sigint(bundle):
     p = subprocess.Popen(
         [sys.executable, "-m", "bunraku", "view", str(bundle), "--port", "0", "--no-browser"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        # A test run started in the background (`make test &`) inherits SIGINT ignored,
+        # and Python then never raises KeyboardInterrupt: give the child a terminal's default.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         line = p.stdout.readline()
@@ -184,9 +187,7 @@ def test_cli_serves_prints_the_url_and_stops_cleanly_on_sigint(bundle):
         assert r.status == 200 and json.loads(r.read())["asset"]["format"] == "bunraku"
         c.close()
         p.send_signal(signal.SIGINT)
-        # Generous: once, on a loaded shared host, the clean stop took longer than 10 s
-        # (not reproduced in 5 reruns); a hang still fails.
-        out, err = p.communicate(timeout=60)
+        out, err = p.communicate(timeout=10)
     finally:
         if p.poll() is None:
             p.kill()
