@@ -19,9 +19,7 @@ import argparse
 import dataclasses
 import json
 import pickle
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +27,8 @@ from PIL import Image
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from _util import median_time  # noqa: E402
 
 from bunraku.bench.stage1 import aggregate_stage1, composite, score_stage1  # noqa: E402
 from bunraku.decompose.learned import LearnedDecomposer  # noqa: E402
@@ -197,12 +197,7 @@ def _timing(cr, methods) -> dict[str, float]:
     image = render(cr.rig, cr.rig.rest_values(), size=1024, background=(255, 255, 255))
     out = {"image": f"{image.shape[1]}x{image.shape[0]}"}
     for name, d in methods.items():
-        ts = []
-        for _ in range(3):
-            t = time.perf_counter()
-            d.decompose(image)
-            ts.append(time.perf_counter() - t)
-        out[name] = round(statistics.median(ts), 3)
+        out[name] = round(median_time(lambda: d.decompose(image), repeat=3, warmup=0), 3)
     out["ratio learned / single-layer"] = round(out["learned (with completion)"] / out["single-layer"], 1)
     return out
 

@@ -27,11 +27,10 @@ as the baseline. Needs the Live2D samples (``../shared/data``); writes
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -40,16 +39,16 @@ from PIL import Image
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from skimage.metrics import structural_similarity  # noqa: E402
+from _util import median_time  # noqa: E402
 
 from bunraku.animate.checkpoint import load as load_checkpoint  # noqa: E402
 from bunraku.animate.commands import PREVIEW_PARAMS, rig_from_stack, run_animate  # noqa: E402
 from bunraku.animate.infer import animate_rig  # noqa: E402
-from bunraku.bench.image import psnr  # noqa: E402
+from bunraku.bench.image import psnr, ssim  # noqa: E402
 from bunraku.decompose.flat import decompose_image, make_decomposer  # noqa: E402
 from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, import_samples  # noqa: E402
 from bunraku.decompose import write_stack  # noqa: E402
-from bunraku.render import Renderer, loop_values  # noqa: E402
+from bunraku.render import loop_values, render, render_frames  # noqa: E402
 
 SIZE = 512
 WHITE = (255, 255, 255)
@@ -57,19 +56,13 @@ WHITE = (255, 255, 255)
 
 def loop_frames(rig, params: list[str], frames: int) -> list[np.ndarray]:
     """RGB frames (over white) of each parameter's loop, one after another."""
-    r = Renderer(rig, SIZE)
-    try:
-        return [r.render(v, WHITE)[..., :3] for p in params for v in loop_values(rig, p, frames)]
-    finally:
-        r.release()
+    values = [v for p in params for v in loop_values(rig, p, frames)]
+    return [f[..., :3] for f in render_frames(rig, values, SIZE, background=WHITE)]
 
 
 def frame_scores(pred: list[np.ndarray], true: list[np.ndarray], frames: int) -> dict:
     """PSNR / SSIM at rest (frame 0 of the first loop) and over the animated frames (those
     whose loop phase is away from rest): PSNR of their pooled squared error, mean SSIM."""
-    def ssim(a, b):
-        return float(structural_similarity(a, b, win_size=7, channel_axis=2, data_range=255))
-
     moving = [i for i in range(len(true)) if abs(np.sin(2.0 * np.pi * (i % frames) / frames)) > 0.01]
     pooled = np.stack([pred[i] for i in moving]).astype(np.float64)
     return {"rest_psnr": psnr(pred[0], true[0], 255.0), "rest_ssim": ssim(pred[0], true[0]),
@@ -99,7 +92,7 @@ def main() -> int:
     for cr in held:
         true_rig = cr.rig
         rest = true_rig.rest_values()
-        image = Renderer(true_rig, SIZE).render(rest, WHITE)
+        image = render(true_rig, rest, SIZE, WHITE)
         stacks = {n: decompose_image(image, d) for n, d in decomposers.items()}
         stacks["true layers + Stage 2"] = gt_stack(true_rig, rest, SIZE)
         rigs_by = {}
@@ -156,20 +149,18 @@ def main() -> int:
 def _timing(cr, ckpt) -> dict:
     """Seconds for ``bunraku rig`` on a 1024 px PNG (read, Stage 1, mesh, Stage 2, write)
     and, as the baseline, on the same character's true layers (no Stage 1)."""
-    image = Renderer(cr.rig, 1024).render(cr.rig.rest_values(), WHITE)
+    image = render(cr.rig, cr.rig.rest_values(), 1024, WHITE)
     with tempfile.TemporaryDirectory() as tmp:
         png = Path(tmp) / "illustration.png"
         Image.fromarray(image).save(png)
         layers = Path(tmp) / "layers"
         write_stack(gt_stack(cr.rig, cr.rig.rest_values(), 1024), layers)
         out = {"image": f"{image.shape[1]}x{image.shape[0]}"}
+        runs = itertools.count()  # each run writes a new bundle (run_animate never overwrites)
         for name, src in (("flat illustration (Stage 1 + 2)", png), ("true layers (Stage 2 only)", layers)):
-            ts = []
-            for i in range(3):
-                t = time.perf_counter()
-                run_animate(src, Path(tmp) / f"{src.stem}{i}.bunraku", ckpt.path)
-                ts.append(time.perf_counter() - t)
-            out[name] = round(statistics.median(ts), 2)
+            out[name] = round(median_time(
+                lambda: run_animate(src, Path(tmp) / f"{src.stem}{next(runs)}.bunraku", ckpt.path),
+                repeat=3, warmup=0), 2)
     out["ratio flat / layers"] = round(out["flat illustration (Stage 1 + 2)"] / out["true layers (Stage 2 only)"], 2)
     return out
 

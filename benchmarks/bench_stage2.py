@@ -112,9 +112,9 @@ def main() -> int:
     passes = []
     for pid, p, keys in keypose_plan(rig, ckpt.vocab):
         passes += [(pid, 2.0 * (k - p.min) / (p.max - p.min) - 1.0) for k in keys]
-    phases[f"{len(passes)} forward passes (shipped, fp32)"] = median_time(lambda: predict_passes(ckpt, char, passes), a.reps, warmup=0)
+    phases[f"{len(passes)} forward passes (shipped, fp32)"] = median_time(lambda: predict_passes(ckpt.model, ckpt.vocab, char, passes), a.reps, warmup=0)
     phases[f"{len(passes)} forward passes (shipped, bf16)"] = median_time(
-        lambda: predict_passes(ckpt, char, passes, bf16=True), a.reps, warmup=0)
+        lambda: predict_passes(ckpt.model, ckpt.vocab, char, passes, bf16=True), a.reps, warmup=0)
     animated = animate_rig(rig, ckpt, static)
     with tempfile.TemporaryDirectory() as d:
         phases["write bundle"] = median_time(lambda: save(animated, Path(d) / "x.bunraku", overwrite=True), a.reps, warmup=0)
@@ -125,11 +125,10 @@ def main() -> int:
 
     # The paper's 5.1 M architecture (untrained; EfficientNet width for φ) on the same tokens.
     big = KeyposeTransformer(ModelConfig(vocab_size=len(ckpt.vocab), appearance_dim=enc.dim)).eval()
-    bigck = dataclasses.replace(ckpt, model=big)
     phases[f"{len(passes)} forward passes (5.1 M paper size, fp32)"] = median_time(
-        lambda: predict_passes(bigck, char, passes), a.reps, warmup=0)
+        lambda: predict_passes(big, ckpt.vocab, char, passes), a.reps, warmup=0)
     phases[f"{len(passes)} forward passes (5.1 M paper size, bf16)"] = median_time(
-        lambda: predict_passes(bigck, char, passes, bf16=True), a.reps, warmup=0)
+        lambda: predict_passes(big, ckpt.vocab, char, passes, bf16=True), a.reps, warmup=0)
 
     print("\n| phase | seconds |\n|---|---|")
     for k, v in phases.items():
@@ -140,9 +139,9 @@ def main() -> int:
           f"bf16 {total_bf16 / TARGET_S:.2f}x; the paper's A800 total for its 19-layer character: "
           f"{PAPER_GPU_TOTAL_S} s (ratio to ours fp32 {total / PAPER_GPU_TOTAL_S:.2f}).")
 
-    for name, ck in (("shipped", ckpt), ("5.1 M", bigck)):
-        f32 = predict_passes(ck, char, passes)
-        b16 = predict_passes(ck, char, passes, bf16=True)
+    for name, model in (("shipped", ckpt.model), ("5.1 M", big)):
+        f32 = predict_passes(model, ckpt.vocab, char, passes)
+        b16 = predict_passes(model, ckpt.vocab, char, passes, bf16=True)
         scale = max(float(np.abs(x).max()) for x in f32)
         gap = max(float(np.abs(x - y).max()) for x, y in zip(f32, b16))
         cos = []

@@ -16,7 +16,7 @@ import torch
 
 from bunraku.animate.appearance import FeatureCache, get_encoder
 from bunraku.animate.checkpoint import Checkpoint
-from bunraku.animate.model import displacement
+from bunraku.animate.model import KeyposeTransformer, displacement
 from bunraku.rig.model import Parameter, Rig, Track
 from bunraku.rig.parameters import STANDARD, canonical_id
 from bunraku.train.dataset import MODEL_INPUTS, Character, character_from_rig, collate, make_sample
@@ -56,24 +56,25 @@ def keypose_plan(rig: Rig, vocab: list[str]) -> list[tuple[str, Parameter, list[
 
 @torch.no_grad()
 def predict_passes(
-    ckpt: Checkpoint,
+    model: KeyposeTransformer,
+    vocab: list[str],
     character: Character,
     passes: list[tuple[str, float]],
     device: torch.device | None = None,
     bf16: bool = False,
 ) -> list[np.ndarray]:
-    """Predicted Δv (V, 2) float32 frame units for each (vocabulary id, q̄) pass."""
-    device = device or next(ckpt.model.parameters()).device
+    """Predicted Δv (V, 2) float32 frame units for each (vocabulary id, q̄) pass of
+    ``model`` (in eval mode; ``vocab`` its parameter vocabulary), every vertex a token."""
+    device = device or next(model.parameters()).device
     out = []
     for pid, qbar in passes:
-        prior = ckpt.model.prior.layer_vectors(character, pid, qbar) if ckpt.model.prior is not None else None
-        s = make_sample(character, ckpt.vocab.index(pid), qbar, prior=prior)
+        prior = model.prior.layer_vectors(character, pid, qbar) if model.prior is not None else None
+        s = make_sample(character, vocab.index(pid), qbar, prior=prior)
         batch = collate([s], device)
         with autocast(device, bf16):
-            u, lg = ckpt.model(*(batch[k] for k in MODEL_INPUTS))
-        dv = displacement(u.float(), lg.float())[0].cpu().numpy()
+            u, lg = model(*(batch[k] for k in MODEL_INPUTS))
         full = np.zeros((len(character.vertices), 2), np.float32)
-        full[s.vidx] = dv
+        full[s.vidx] = displacement(u.float(), lg.float())[0].cpu().numpy()
         out.append(full)
     return out
 
@@ -107,7 +108,7 @@ def animate_rig(
         for k in keys:
             passes.append((pid, 2.0 * (k - p.min) / (p.max - p.min) - 1.0))
             where.append((pid, k))
-    preds = predict_passes(ckpt, character, passes, bf16=bf16)
+    preds = predict_passes(ckpt.model, ckpt.vocab, character, passes, bf16=bf16)
     t2 = time.perf_counter()
     if timings is not None:
         timings["features"] = t1 - t0

@@ -240,10 +240,10 @@ def stage2_loss(
     tokens of moving layers only (a still layer has no direction to learn) and its
     amplitude term the average of the moving-token and still-token means."""
     a = amplitude.clamp(min=AMPLITUDE_FLOOR)
-    if balanced:
-        return _balanced_loss(u, s, target, a, valid, lambda_a)
     ubar = (target / a[..., None]).clamp(-1.0, 1.0)
     m = valid.to(u.dtype)
+    if balanced:
+        return _balanced_loss(u, s, ubar, a, m, lambda_a)
     if rho:
         w = a.pow(rho) * m
         w = w / (w.sum() / m.sum().clamp(min=1))
@@ -259,9 +259,9 @@ def stage2_loss(
 MOVING_AMPLITUDE = 10 * AMPLITUDE_FLOOR
 
 
-def _balanced_loss(u, s, target, a, valid, lambda_a):
-    ubar = (target / a[..., None]).clamp(-1.0, 1.0)
-    m = valid.to(u.dtype)
+def _balanced_loss(u, s, ubar, a, m, lambda_a):
+    """``stage2_loss(balanced=True)``: ubar the clipped normalised target, a the floored
+    amplitude, m the real-token mask as a float."""
     moving = m * (a > MOVING_AMPLITUDE).to(u.dtype)
     still = m - moving
 

@@ -48,13 +48,16 @@ class MotionPrior:
         self.constant = constant  # (param, q) -> (2,)
 
     @classmethod
-    def fit(cls, characters) -> "MotionPrior":
-        """Pool the records of ``characters`` (``bunraku.train.dataset.Character``)."""
+    def fit(cls, characters, params: list[str] | None = None) -> "MotionPrior":
+        """Pool the records of ``characters`` (``bunraku.train.dataset.Character``), only
+        those of ``params`` when given (a model's vocabulary: the rest is never looked up)."""
         acc: dict[tuple, list] = {}
         const: dict[tuple, list] = {}
         for c in characters:
             lov = c.layer_of_vertex()
             for r in c.records:
+                if params is not None and r.param not in params:
+                    continue
                 off = np.asarray(r.offsets, np.float64)
                 norm = np.linalg.norm(off, axis=1)
                 m = norm > MOVE_GATE

@@ -12,3 +12,11 @@ def psnr(a: np.ndarray, b: np.ndarray, peak: float) -> float:
         raise ValueError(f"psnr: shapes {a.shape} and {b.shape} differ")
     mse = float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
     return float("inf") if mse == 0 else 10.0 * float(np.log10(peak**2 / mse))
+
+
+def ssim(a: np.ndarray, b: np.ndarray) -> float:
+    """SSIM of two (H, W, 3) uint8 images: scikit-image with a 7-px window over all three
+    channels (the settings every Stage 1 / end-to-end figure uses)."""
+    from skimage.metrics import structural_similarity
+
+    return float(structural_similarity(a, b, win_size=7, channel_axis=2, data_range=255))

@@ -30,9 +30,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from skimage.metrics import structural_similarity
 
-from bunraku.bench.image import psnr
+from bunraku.bench.image import psnr, ssim
 from bunraku.decompose.stack import LayerStack
 
 EPS = 1e-8
@@ -190,7 +189,7 @@ def score_stage1(pred: LayerStack, gt: LayerStack, background=(1.0, 1.0, 1.0)) -
     diff = np.abs(ip.astype(np.float64) - ig.astype(np.float64)).mean(axis=2) / 255.0
     rgb_l1_full = diff[support].sum() / (support.sum() + EPS)
     psnr_full = psnr(ip, ig, 255.0)
-    ssim = structural_similarity(ig, ip, win_size=7, channel_axis=2, data_range=255)
+    ssim_full = ssim(ig, ip)
 
     a, r, dice = pairwise(gp, pp)
     c = (r + (1.0 - a)) / 2.0
@@ -209,7 +208,7 @@ def score_stage1(pred: LayerStack, gt: LayerStack, background=(1.0, 1.0, 1.0)) -
 
     return Stage1Scores(
         m=m, n=n, k=k,
-        iou_full=float(iou_full), rgb_l1_full=float(rgb_l1_full), psnr=psnr_full, ssim=float(ssim),
+        iou_full=float(iou_full), rgb_l1_full=float(rgb_l1_full), psnr=psnr_full, ssim=ssim_full,
         iou_matched=float(ma.mean()), iou_pen=float(ma.sum() / big),
         rgb_l1_matched=float(mr.mean()), rgb_l1_pen=float((mr.sum() + u) / big),
         cost_matched=float(mc.mean()), cost_pen=float((mc.sum() + u) / big),

@@ -27,11 +27,13 @@ def loop_values(rig: Rig, param: str, frames: int = 24, base: dict[str, float] |
     return out
 
 
-def render_frames(rig: Rig, values_list: list[dict[str, float]], size: int | None = None, progress=None) -> list[np.ndarray]:
-    """Render every pose in ``values_list``; ``progress`` wraps the iterable (e.g. tqdm)."""
+def render_frames(rig: Rig, values_list: list[dict[str, float]], size: int | None = None, progress=None,
+                  background: tuple[int, int, int] | None = None) -> list[np.ndarray]:
+    """Render every pose in ``values_list`` (``Renderer.render``: straight RGBA, opaque over
+    ``background`` when given); ``progress`` wraps the iterable (e.g. tqdm)."""
     r = Renderer(rig, size)
     try:
         it = progress(values_list) if progress else values_list
-        return [r.render(v) for v in it]
+        return [r.render(v, background) for v in it]
     finally:
         r.release()

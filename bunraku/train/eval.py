@@ -148,24 +148,14 @@ class ModelPredictor:
         self.model, self.vocab, self.bf16, self.name = model, list(vocab), bf16, name
 
     def predict(self, c, r) -> np.ndarray:
-        import torch
+        from bunraku.animate.infer import predict_passes
 
-        from bunraku.animate.infer import autocast
-        from bunraku.animate.model import displacement
-        from bunraku.train.dataset import MODEL_INPUTS, collate, make_sample
-
-        dev = next(self.model.parameters()).device
-        prior = self.model.prior.layer_vectors(c, r.param, r.qbar) if self.model.prior is not None else None
-        s = make_sample(c, self.vocab.index(r.param), r.qbar, prior=prior)
-        b = collate([s], dev)
         was = self.model.training
         self.model.eval()
-        with torch.no_grad(), autocast(dev, self.bf16):
-            u, lg = self.model(*(b[k] for k in MODEL_INPUTS))
-        self.model.train(was)
-        out = np.zeros((len(c.vertices), 2), np.float32)
-        out[s.vidx] = displacement(u.float(), lg.float())[0].cpu().numpy()
-        return out
+        try:
+            return predict_passes(self.model, self.vocab, c, [(r.param, r.qbar)], bf16=self.bf16)[0]
+        finally:
+            self.model.train(was)
 
 
 def kfold(characters, k: int, seed: int = 0) -> list[int]:

@@ -119,7 +119,7 @@ def train(
         # Fitted on exactly the training characters (a resumed run refits the same one).
         from bunraku.animate.prior import MotionPrior
 
-        model.prior = init.prior if init is not None and init.prior is not None else MotionPrior.fit(characters)
+        model.prior = init.prior if init is not None and init.prior is not None else MotionPrior.fit(characters, vocab)
     if init is None:
         # Start the log-amplitude head at the training median of log a_i, so the first
         # steps are not spent moving a scalar by ~5 and the trunk learns directions sooner.
