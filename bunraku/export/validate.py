@@ -104,6 +104,16 @@ def validate_moc3(data: bytes, n_textures: int | None = None) -> Moc3:
 
     npos = c[CountIdx.KEYFORM_POSITIONS]
     xys = np.asarray(s["keyform_position.xys"], np.float64)
+
+    def positions(where: str, p0: int, nv: int, in_warp: bool, outside: str) -> None:
+        """A keyform's 2·nv coordinates lie in the position list and, under a warp
+        (whose children are stored in its unit square), inside [0, 1]."""
+        if p0 < 0 or p0 + 2 * nv > npos:
+            _fail(f"{where}: positions outside the position list")
+        if in_warp:
+            pts = xys[p0 : p0 + 2 * nv]
+            if pts.min() < 0 or pts.max() > 1:
+                _fail(f"{where}: {outside}")
     n_parts = c[CountIdx.PARTS]
     for i in range(n_parts):
         keyforms("part", i, s["part.keyform_binding_band_indices"][i], s["part.keyform_begin_indices"][i],
@@ -134,13 +144,9 @@ def validate_moc3(data: bytes, n_textures: int | None = None) -> Moc3:
         keyforms("warp_deformer", w, s["warp_deformer.keyform_binding_band_indices"][w], kb0, kn,
                  c[CountIdx.WARP_DEFORMER_KEYFORMS])
         for k in range(kb0, kb0 + kn):
-            p0 = s["warp_deformer_keyform.keyform_position_begin_indices"][k]
-            if p0 < 0 or p0 + 2 * nv > npos:
-                _fail(f"warp_deformer[{w}] keyform {k - kb0}: positions outside the position list")
-            if pd >= 0:
-                pts = xys[p0 : p0 + 2 * nv]
-                if pts.min() < 0 or pts.max() > 1:
-                    _fail(f"warp_deformer[{w}] keyform {k - kb0}: grid leaves its parent warp's [0,1] square")
+            positions(f"warp_deformer[{w}] keyform {k - kb0}",
+                      s["warp_deformer_keyform.keyform_position_begin_indices"][k], nv, pd >= 0,
+                      "grid leaves its parent warp's [0,1] square")
 
     # Art meshes: triangles, UVs, textures, keyforms, positions inside a parent warp.
     nuv = c[CountIdx.UVS]
@@ -181,13 +187,9 @@ def validate_moc3(data: bytes, n_textures: int | None = None) -> Moc3:
             op = s["art_mesh_keyform.opacities"][k]
             if not 0.0 <= op <= 1.0:
                 _fail(f"art mesh {aid!r} keyform {k - mb}: opacity {op} outside [0, 1]")
-            p0 = s["art_mesh_keyform.keyform_position_begin_indices"][k]
-            if p0 < 0 or p0 + 2 * nv > npos:
-                _fail(f"art mesh {aid!r} keyform {k - mb}: positions outside the position list")
-            if pd >= 0:
-                pts = xys[p0 : p0 + 2 * nv]
-                if pts.min() < 0 or pts.max() > 1:
-                    _fail(f"art mesh {aid!r} keyform {k - mb}: vertex leaves its warp's [0,1] square")
+            positions(f"art mesh {aid!r} keyform {k - mb}",
+                      s["art_mesh_keyform.keyform_position_begin_indices"][k], nv, pd >= 0,
+                      "vertex leaves its warp's [0,1] square")
         if s["art_mesh.mask_counts"][i]:
             mb0, mc = s["art_mesh.mask_begin_indices"][i], s["art_mesh.mask_counts"][i]
             masks = s["drawable_mask.art_mesh_indices"][mb0 : mb0 + mc]
