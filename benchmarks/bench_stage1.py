@@ -3,10 +3,12 @@
     .venv/bin/python benchmarks/bench_stage1.py [--samples DIR] [--cache DIR] [--poses 3]
 
 Decomposers: (a) the trivial single-layer stack, (b) the learned segmentation without
-completion, (c) the learned decomposer with completion. Inputs: each held-out rig
+completion, (c) with the classical completion (convex hull, pull-push), (d) with the
+learned completion network (the default decomposer). Inputs: each held-out rig
 (``corpus.HELD_OUT_GROUPS``, never trained on, and the third-party samples, never
 trained on) rendered at 512 px over white at the rest pose and random poses; ground
-truth: its drawables merged by part at that pose (``corpus.gt_stack``). Static layers
+truth: its drawables merged by part, one layer per draw-order run, at that pose
+(``corpus.gt_stack``). Static layers
 (the white background the gate separates) are dropped before scoring, as the ground
 truth has none. Also: the time to decompose a 1024 px illustration (median of 3, with
 the single-layer decomposer's time in the same run as the baseline). Needs the Live2D
@@ -55,7 +57,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=Path, default=REPO.parent / "shared/data/live2d-samples/cubism3")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/bunraku-decomp"))
-    ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--weights", type=Path, default=None, help="segmentation weights (default: shipped)")
+    ap.add_argument("--completion", type=Path, default=None, help="completion weights (default: shipped)")
     ap.add_argument("--poses", type=int, default=3)
     ap.add_argument("--out", type=Path, default=REPO / "out")
     ap.add_argument("--limit", type=int, default=None, help="score only the first N held-out rigs")
@@ -79,7 +82,8 @@ def main() -> int:
     methods = {
         "single-layer": SingleLayerDecomposer(),
         "segmentation, no completion": LearnedDecomposer.load(args.weights, complete=False),
-        "learned (with completion)": LearnedDecomposer.load(args.weights, complete=True),
+        "learned, classical completion": LearnedDecomposer.load(args.weights, completion_path=False),
+        "learned (with completion)": LearnedDecomposer.load(args.weights, completion_path=args.completion),
     }
     scores: dict[str, list] = {m: [] for m in methods}
     cases = []

@@ -5,16 +5,19 @@
 For each held-out rig (``corpus.HELD_OUT_GROUPS`` and the third-party samples, never
 trained on by Stage 1; the third-party ones are never trained on by Stage 2 either) its
 rest pose is rendered at 512 px over white: that image is the illustration. It is rigged
-four ways and every rig plays the same loops (rest -> max -> rest -> min -> rest of each
+five ways and every rig plays the same loops (rest -> max -> rest -> min -> rest of each
 preview parameter the rigs share, ``--frames`` frames each), scored frame by frame
 against the true rig's loop (PSNR and SSIM over white):
 
 - ``still image``: the illustration itself held still, the floor any motion must beat;
 - ``single layer + Stage 2``: the trivial stack through the shipped Stage 2;
+- ``learned Stage 1, classical completion + Stage 2``: the same with the convex-hull
+  completion in place of the learned one;
 - ``learned Stage 1 + Stage 2``: ``bunraku rig illustration.png``;
-- ``true layers + Stage 2``: the ground-truth parts at rest (``corpus.gt_stack``)
-  through the same Stage 2: the upper bound for any decomposer with this Stage 2 (the
-  paper's App. "Cross-Decomposer").
+- ``true layers + Stage 2``: the ground-truth layers at rest (``corpus.gt_stack``: the
+  rig's drawables merged by part, which recompose the render) through the same Stage 2:
+  the upper bound for any decomposer with this Stage 2 (the paper's App.
+  "Cross-Decomposer").
 
 Frame 0 of every loop is the rest pose: its scores are the paper's rest-pose control
 (how well the rig reproduces the illustration before anything moves). Also times
@@ -46,6 +49,7 @@ from bunraku.animate.commands import PREVIEW_PARAMS, rig_from_stack, run_animate
 from bunraku.animate.infer import animate_rig  # noqa: E402
 from bunraku.bench.image import psnr, ssim  # noqa: E402
 from bunraku.decompose.flat import decompose_image, make_decomposer  # noqa: E402
+from bunraku.decompose.learned import LearnedDecomposer  # noqa: E402
 from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, import_samples  # noqa: E402
 from bunraku.decompose import write_stack  # noqa: E402
 from bunraku.render import loop_values, render, render_frames  # noqa: E402
@@ -86,6 +90,8 @@ def main() -> int:
     rigs = import_samples(args.samples, args.cache / "bundles")
     held = [r for r in rigs if r.group in HELD_OUT_GROUPS or not r.original][: args.limit]
     decomposers = {"single layer + Stage 2": make_decomposer("single"),
+                   "learned Stage 1, classical completion + Stage 2":
+                       LearnedDecomposer.load(completion_path=False),
                    "learned Stage 1 + Stage 2": make_decomposer("learned")}
     methods = ["still image", *decomposers, "true layers + Stage 2"]
     cases, sheet = [], []

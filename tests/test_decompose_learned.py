@@ -10,8 +10,7 @@ import torch
 
 from bunraku.bench.stage1 import composite, score_stage1
 from bunraku.decompose.learned.infer import LearnedDecomposer, shipped_weights
-from bunraku.decompose.learned.net import SegNet
-from bunraku.decompose.learned.net import IN_CHANNELS, WIDTHS
+from bunraku.decompose.learned.net import IN_CHANNELS, WIDTHS, SegNet, make_input
 from bunraku.decompose.learned.weights import load_weights, save_weights
 from bunraku.decompose.stack import LayerStack, StackLayer
 from bunraku.errors import UserError
@@ -82,22 +81,44 @@ def test_split_order_and_completion(complete):
     assert s.psnr > 30 and s.iou_full > 0.97
 
 
+def test_encoder_frozen_except_tuned_blocks():
+    torch.manual_seed(0)
+    net = SegNet(len(SUBCLASS_IDS), IN_CHANNELS, WIDTHS, tune_blocks=2).train()
+    assert not net.encoder.training  # batch-norm statistics stay ImageNet's
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    opt = torch.optim.SGD([p for p in net.parameters() if p.requires_grad], lr=0.1)
+    x = make_input(torch.randint(0, 256, (2, 64, 64, 4), dtype=torch.uint8))
+    out = net(x)
+    assert out.shape == (2, len(SUBCLASS_IDS), 64, 64)
+    out.square().mean().backward()
+    opt.step()
+    after = net.state_dict()
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    stored = set(net.trainable_state())
+    assert changed and changed <= stored
+    n = len(net.encoder._blocks)
+    assert any(k.startswith(f"encoder._blocks.{n - 1}.") for k in changed)
+    assert not any(k.startswith(f"encoder._blocks.{n - 3}.") for k in stored)
+    assert not any(k.startswith("encoder._conv_stem") for k in stored)
+
+
 def test_weights_roundtrip_and_mismatch(tmp_path):
     torch.manual_seed(0)
-    net = SegNet(len(SUBCLASS_IDS), IN_CHANNELS, WIDTHS)
+    net = SegNet(len(SUBCLASS_IDS), IN_CHANNELS, WIDTHS, tune_blocks=1)
     meta = {"labels": list(SUBCLASS_IDS), "input": 64, "draw_order": {}}
     path = tmp_path / "w.safetensors"
     save_weights(net, meta, path)
     loaded, m = load_weights(path)
-    assert m == meta
+    assert m == meta and loaded.tune_blocks == 1
     for k, v in net.state_dict().items():
         torch.testing.assert_close(loaded.state_dict()[k], v)
+    from safetensors import safe_open
     from safetensors.torch import load_file, save_file
-    import json
+    with safe_open(str(path), "pt") as f:
+        header = f.metadata()
     tensors = load_file(str(path))
     tensors.pop(next(iter(tensors)))
-    save_file(tensors, str(path), metadata={"arch": json.dumps(
-        {"n_labels": 32, "in_channels": IN_CHANNELS, "widths": list(WIDTHS)}), "meta": json.dumps(meta)})
+    save_file(tensors, str(path), metadata=header)
     with pytest.raises(UserError, match="do not fit the network"):
         load_weights(path)
     (tmp_path / "junk.safetensors").write_bytes(b"junk")
@@ -127,3 +148,22 @@ def test_shipped_weights_on_the_example():
     for a, b in zip(again.layers, stack.layers):
         np.testing.assert_array_equal(a.texture, b.texture)
     assert composite(stack).shape == (gt.height, gt.width, 3)
+
+
+@pytest.mark.parametrize("folder", ["Wanko", "Mark"])
+def test_ground_truth_stack_recomposes_the_render(samples_dir, folder):
+    from bunraku.corpus import find_models, load_source
+    from bunraku.corpus.convert import to_rig
+    from bunraku.decompose.learned.corpus import gt_stack, random_pose
+    from bunraku.render import render
+
+    (model,) = [m for m in find_models(samples_dir / folder) if m.name.endswith(".model3.json")]
+    rig, _ = to_rig(load_source(model), max_size=512)
+    parts = {l.part or l.id for l in rig.layers}
+    for values in (rig.rest_values(), random_pose(rig, np.random.default_rng(3))):
+        gt = gt_stack(rig, values, 256)
+        truth = render(rig, values, size=256, background=(255, 255, 255))[..., :3].astype(np.float64)
+        mse = np.mean((composite(gt).astype(np.float64) - truth) ** 2)
+        assert 10 * np.log10(255.0 ** 2 / max(mse, 1e-12)) > 45
+        names = [l.name for l in gt.layers]
+        assert len(set(names)) == len(names) and len(names) >= len(parts) - 1

@@ -10,8 +10,9 @@ known. From a rig at a pose this module makes:
   decoded by nearest palette colour; anti-aliased edges between two labels may decode
   to either.
 - ``gt_stack``: the ground-truth ordered stack for Live2D-Bench: drawables merged by
-  the model's parts (``Layer.part``) into one RGBA layer each (each part rendered
-  alone at the pose), ordered by the mean draw position of its drawables at that pose.
+  the model's parts (``Layer.part``), one RGBA layer per run of a part's consecutive
+  drawables in the pose's draw order (each run rendered alone at the pose), so that
+  the stack recomposes the render.
 
 Licences (``../shared/data/README.md``): only Live2D original characters may train a
 shipped model; ``CHARACTERS`` lists each sample folder's character group (all files of
@@ -144,31 +145,43 @@ class PairRenderer:
 
 def _subrig(rig: Rig, keep: list[int]) -> Rig:
     ids = {rig.layers[i].id for i in keep}
-    # Absolute draw-order tracks refer to the full rig's indices: dropped in a part
-    # rendered alone (its drawables keep their rest order among themselves).
+    # Absolute draw-order tracks refer to the full rig's indices: dropped in a subset
+    # rendered alone, whose drawables then draw in the order of ``keep``.
     tracks = [dataclasses.replace(t, draw_order=None) for t in rig.tracks if t.layer in ids]
     return dataclasses.replace(rig, layers=[rig.layers[i] for i in keep], tracks=tracks)
 
 
 def gt_stack(rig: Rig, values: dict[str, float], size: int) -> LayerStack:
-    """Ground-truth stack at a pose: one layer per part (drawables merged), back to
-    front by mean draw position; ``cls`` the most common subclass of its drawables
-    (by texture area). Canvas: the render size (longest side ``size``)."""
+    """Ground-truth stack at a pose: one layer per run of consecutive drawables of one part
+    (``Layer.part``) in the pose's draw order, merged, back to front. A part whose
+    drawables interleave with another's (an iris drawn between two face drawables) gives
+    one layer per run, named ``part#k``: merging it whole would reorder drawables and the
+    stack would no longer recompose the render. ``cls``: the most common subclass of the
+    run's drawables (by texture area). Canvas: the render size (longest side ``size``)."""
     from bunraku.render import Renderer
     from bunraku.render.gl import output_size
     from bunraku.rig.pose import pose
 
     w, h = output_size(rig, size)
     p = pose(rig, values)
-    position = np.empty(len(rig.layers))
-    position[p.order] = np.arange(len(rig.layers))
-    parts: dict[str, list[int]] = {}
-    for i, l in enumerate(rig.layers):
-        parts.setdefault(l.part or l.id, []).append(i)
-    entries = []
-    for part, idx in parts.items():
-        if all(p.opacity[i] <= 0 for i in idx):
+    runs: list[tuple[str, list[int]]] = []
+    for i in p.order:
+        if p.opacity[i] <= 0:
             continue
+        part = rig.layers[i].part or rig.layers[i].id
+        if runs and runs[-1][0] == part:
+            runs[-1][1].append(int(i))
+        else:
+            runs.append((part, [int(i)]))
+    count: dict[str, int] = {}
+    for part, _ in runs:
+        count[part] = count.get(part, 0) + 1
+    seen: dict[str, int] = {}
+    layers = []
+    for part, idx in runs:
+        seen[part] = seen.get(part, 0) + 1
+        name = part if count[part] == 1 else f"{part}#{seen[part]}"
+        # In pose order, without draw-order tracks: the run draws as it does in the rig.
         r = Renderer(_subrig(rig, idx), size)
         try:
             img = r.render(values)
@@ -182,7 +195,5 @@ def gt_stack(rig: Rig, values: dict[str, float], size: int) -> LayerStack:
             area[rig.layers[i].cls] = area.get(rig.layers[i].cls, 0.0) + float(
                 (rig.layers[i].texture[..., 3] > 0).sum())
         cls = max(sorted(area), key=area.get)
-        entries.append((float(position[idx].mean()), part, cls, cropped))
-    entries.sort(key=lambda e: (e[0], e[1]))
-    layers = [StackLayer(part, cls, tex, box) for _, part, cls, (tex, box) in entries]
+        layers.append(StackLayer(name, cls, *cropped))
     return LayerStack(w, h, layers, source="ground truth")

@@ -12,8 +12,8 @@ import numpy as np
 
 from bunraku.decompose.learned.corpus import BACKGROUND, CorpusRig, PairRenderer, random_pose
 
-INPUT = 128
-RENDER = 256  # longest side of the renders the samples are cut from (px)
+INPUT = 256
+RENDER = 512  # longest side of the renders the samples are cut from (px)
 BOX_JITTER = 0.04  # of the box size, each side
 
 
@@ -43,6 +43,10 @@ def to_input(image: np.ndarray, box: tuple[int, int, int, int], size: int = INPU
     big = np.pad(image, pad, constant_values=fill)
     crop = big[y + pad[0][0]: y + pad[0][0] + h, x + pad[1][0]: x + pad[1][0] + w]
     interp = cv2.INTER_NEAREST if nearest else cv2.INTER_AREA
+    if crop.ndim == 3 and crop.shape[2] > 4:  # OpenCV resizes at most 4 channels at once
+        return np.concatenate([cv2.resize(np.ascontiguousarray(crop[..., i:i + 4]), (size, size),
+                                          interpolation=interp).reshape(size, size, -1)
+                               for i in range(0, crop.shape[2], 4)], axis=2)
     return cv2.resize(crop, (size, size), interpolation=interp)
 
 

@@ -12,9 +12,11 @@
 4. Order: by the subclass's mean draw position in the training rigs (``meta
    ["draw_order"]``), ties by x.
 5. Completion (``complete=True``): each layer continues behind the layers in front of
-   it, within its convex hull (per component) and ``EXTEND_PX`` around its edge; the
-   hidden pixels are filled by ``fill.pull_push`` from its visible ones. Without it the
-   layers are the visible cut (the "segmentation without inpainting" baseline).
+   it where the completion network (``completion``) predicts it does; without that
+   network (the classical floor), within its convex hull (per component). Either way
+   also ``EXTEND_PX`` around its edge, and the hidden pixels are filled by
+   ``fill.pull_push`` from its visible ones. Without completion the layers are the
+   visible cut (the "segmentation without inpainting" baseline).
 6. Soft edges: the gate's soft silhouette alpha; internal edges feathered by a Gaussian
    (``FEATHER_SIGMA``) where a layer behind continues under them.
 """
@@ -33,6 +35,8 @@ from bunraku.decompose.base import Decomposer
 from bunraku.decompose.crop import crop_to_alpha
 from bunraku.decompose.fill import pull_push
 from bunraku.decompose.gate import gate
+from bunraku.decompose.learned import completion
+from bunraku.decompose.learned.completion import CompletionNet
 from bunraku.decompose.learned.dataset import fit_box, to_input
 from bunraku.decompose.learned.net import make_input
 from bunraku.decompose.learned.weights import WEIGHTS_NAME, load_weights
@@ -45,30 +49,44 @@ MIN_PX = 24
 EXTEND_PX = 2
 FEATHER_SIGMA = 0.7
 SPLIT_BY_SIDE = ("hair/tail", "head_accessory/ornament", "torso/accessory")
+COMPLETION_NAME = "completion.safetensors"
 
 
-def shipped_weights() -> Path | None:
-    p = Path(__file__).with_name("weights") / WEIGHTS_NAME
+def shipped_weights(name: str = WEIGHTS_NAME) -> Path | None:
+    p = Path(__file__).with_name("weights") / name
     return p if p.is_file() else None
 
 
 class LearnedDecomposer(Decomposer):
     name = "learned-segnet"
 
-    def __init__(self, net, meta: dict, complete: bool = True):
+    def __init__(self, net, meta: dict, complete: bool = True, completion_net: CompletionNet | None = None):
+        """``completion_net``: the learned shape completion; None with ``complete`` =
+        the classical floor (convex hull)."""
         self.net, self.meta, self.complete = net, meta, complete
+        self.completion_net = completion_net if complete else None
         self.labels: list[str] = meta["labels"]
         self.order = meta["draw_order"]
         if not complete:
             self.name = "learned-segnet-nocompletion"
+        elif completion_net is None:
+            self.name = "learned-segnet-classical-completion"
 
     @classmethod
-    def load(cls, path: Path | None = None, complete: bool = True) -> "LearnedDecomposer":
+    def load(cls, path: Path | None = None, complete: bool = True,
+             completion_path: Path | None | bool = None) -> "LearnedDecomposer":
+        """``completion_path``: completion weights (None: the shipped ones if any;
+        False: the classical completion)."""
         path = path or shipped_weights()
         if path is None:
             raise UserError("learned decomposer: no weights file shipped or given")
         net, meta = load_weights(path)
-        return cls(net, meta, complete)
+        comp = None
+        if complete and completion_path is not False:
+            cpath = completion_path or shipped_weights(COMPLETION_NAME)
+            if cpath is not None:
+                comp, _ = load_weights(cpath, CompletionNet)
+        return cls(net, meta, complete, comp)
 
     def segment(self, colour: np.ndarray, alpha: np.ndarray) -> np.ndarray:
         """(H, W) int label indices into ``self.labels`` (-1 off the character)."""
@@ -141,11 +159,12 @@ class LearnedDecomposer(Decomposer):
         fronts.reverse()
         below = np.zeros((h, w), bool)
         colour = g.colour.astype(np.float64)
+        colour_u8 = g.colour.astype(np.uint8)
         for (name, visible), in_front in zip(parts, fronts):
             ext = visible.copy()
-            if self.complete:
-                ext |= _hull(visible) & in_front
+            if self.complete and in_front.any():
                 k = 2 * EXTEND_PX + 1
+                ext |= self._continuation(colour_u8, visible, in_front)
                 ext |= (cv2.dilate(visible.astype(np.uint8), np.ones((k, k), np.uint8)) > 0) & in_front
             alpha = np.where(visible, g.alpha, np.where(ext, 1.0, 0.0))
             if self.complete:
@@ -160,8 +179,14 @@ class LearnedDecomposer(Decomposer):
             layers.append(StackLayer(name, sub, *cropped))
         return LayerStack(w, h, layers, source=self.name, notes=list(g.notes))
 
+    def _continuation(self, colour: np.ndarray, visible: np.ndarray, in_front: np.ndarray) -> np.ndarray:
+        """Where a layer continues behind ``in_front``: (H, W) bool."""
+        if self.completion_net is not None and visible.sum() >= completion.MIN_VISIBLE_PX:
+            return completion.predict(self.completion_net, colour, visible, in_front)
+        return hull_mask(visible) & in_front
 
-def _hull(mask: np.ndarray) -> np.ndarray:
+
+def hull_mask(mask: np.ndarray) -> np.ndarray:
     """The union of the convex hulls of ``mask``'s connected components."""
     out = np.zeros(mask.shape, np.uint8)
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)

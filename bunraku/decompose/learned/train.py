@@ -2,15 +2,16 @@
 
     python -m bunraku.decompose.learned.train \\
         --samples ../shared/data/live2d-samples/cubism3 --cache /tmp/bunraku-decomp \\
-        -o OUT.safetensors [--steps N --seed S --lr LR --init WEIGHTS]
+        -o OUT.safetensors [--steps N --seed S --lr LR --tune-blocks K --init WEIGHTS]
 
-(the shipped weights came from two such runs: ``weights/MODEL_CARD.md``).
+(the shipped weights came from one such run: ``weights/MODEL_CARD.md``).
 
 Trains only on Live2D original characters outside ``corpus.HELD_OUT_GROUPS``.
 Augmentation per batch: left-right mirror (labels mirrored: ``_l`` <-> ``_r``), colour
 replacement (random channel permutation and per-channel gain), the box jitter of
 ``dataset``. Loss: cross-entropy over character pixels, class weights 1/sqrt(frequency)
-normalised to mean 1 and clipped to [0.2, 5]."""
+normalised to mean 1 and clipped to [0.2, 5]. The decoder trains at ``lr``, the tuned
+encoder blocks at ``lr * ENCODER_LR``: they start from ImageNet and should move less."""
 
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from bunraku.decompose.learned.net import IN_CHANNELS, WIDTHS, SegNet, make_inpu
 from bunraku.decompose.learned.weights import save_weights
 from bunraku.rig.taxonomy import SUBCLASS_IDS, mirror_subclass
 
+ENCODER_LR = 0.1
 MIRROR = torch.tensor([SUBCLASS_IDS.index(mirror_subclass(s)) for s in SUBCLASS_IDS] + [BACKGROUND])
 
 
@@ -76,17 +78,21 @@ def class_weights(y: np.ndarray) -> torch.Tensor:
 
 
 def train(x: np.ndarray, y: np.ndarray, steps: int, batch: int, lr: float, seed: int,
-          log_path: Path | None = None, init: Path | None = None) -> SegNet:
-    """``init``: weights to start from (a second, warm-started run)."""
+          log_path: Path | None = None, init: Path | None = None, tune_blocks: int = 0) -> SegNet:
+    """``init``: weights to start from (a warm-started run; it fixes ``tune_blocks``)."""
     torch.manual_seed(seed)
     g = torch.Generator().manual_seed(seed)
     if init is not None:
         from bunraku.decompose.learned.weights import load_weights
         net, _ = load_weights(init)
     else:
-        net = SegNet(len(SUBCLASS_IDS), IN_CHANNELS, WIDTHS)
-    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
+        net = SegNet(len(SUBCLASS_IDS), IN_CHANNELS, WIDTHS, tune_blocks)
+    enc = [p for p in net.encoder.parameters() if p.requires_grad]
+    dec = [p for n, p in net.named_parameters() if p.requires_grad and not n.startswith("encoder.")]
+    groups = [{"params": dec, "lr": lr}] + ([{"params": enc, "lr": lr * ENCODER_LR}] if enc else [])
+    opt = torch.optim.AdamW(groups, lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[gr["lr"] for gr in groups],
+                                                total_steps=steps, pct_start=0.1)
     weights = class_weights(y)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
     rows = []
@@ -102,8 +108,8 @@ def train(x: np.ndarray, y: np.ndarray, steps: int, batch: int, lr: float, seed:
         loss.backward()
         opt.step()
         sched.step()
-        rows.append((step, float(loss)))
-        bar.set_postfix(loss=f"{float(loss):.3f}")
+        rows.append((step, loss.item()))
+        bar.set_postfix(loss=f"{rows[-1][1]:.3f}")
     if log_path is not None:
         with open(log_path, "w", newline="") as f:
             csv.writer(f).writerows([("step", "loss"), *rows])
@@ -116,10 +122,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", required=True, type=Path, help="live2d-samples/cubism3 folder")
     ap.add_argument("--cache", required=True, type=Path, help="folder for imported bundles and samples")
     ap.add_argument("-o", "--output", required=True, type=Path, help="weights file (.safetensors)")
-    ap.add_argument("--poses", type=int, default=16, help="poses per rig (first = rest)")
-    ap.add_argument("--steps", type=int, default=240)
+    ap.add_argument("--poses", type=int, default=32, help="poses per rig (first = rest)")
+    ap.add_argument("--steps", type=int, default=1200)
     ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--tune-blocks", type=int, default=5,
+                    help="last encoder blocks fine-tuned (0: the ImageNet encoder stays frozen)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", type=Path, default=None, help="warm-start from these weights")
@@ -131,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     rigs = import_samples(args.samples, args.cache / "bundles",
                           progress=lambda n: print(f"imported {n}", file=sys.stderr))
     train_rigs = [r for r in rigs if r.original and r.group not in HELD_OUT_GROUPS]
-    data = args.cache / f"samples-p{args.poses}-s{args.seed}.npz"
+    data = args.cache / f"samples-i{INPUT}-r{RENDER}-p{args.poses}-s{args.seed}.npz"
     if data.is_file():
         z = np.load(data)
         x, y = z["X"], z["Y"]
@@ -141,14 +149,14 @@ def main(argv: list[str] | None = None) -> int:
         np.savez(data, X=x, Y=y, G=np.array(groups))
     t_data = time.perf_counter() - t0
     net = train(x, y, args.steps, args.batch, args.lr, args.seed,
-                args.output.with_suffix(".csv"), args.init)
+                args.output.with_suffix(".csv"), args.init, args.tune_blocks)
     meta = {
         "labels": list(SUBCLASS_IDS), "input": INPUT, "render": RENDER,
         "draw_order": draw_order_table(train_rigs),
         "trained_on": sorted({f"{r.folder}/{r.name}" for r in train_rigs}),
         "held_out_groups": list(HELD_OUT_GROUPS),
-        "samples": int(x.shape[0]), "steps": args.steps, "batch": args.batch, "lr": args.lr,
-        "seed": args.seed, "poses": args.poses,
+        "samples": int(x.shape[0]), "tune_blocks": net.tune_blocks, "steps": args.steps,
+        "batch": args.batch, "lr": args.lr, "seed": args.seed, "poses": args.poses,
         "init": None if args.init is None else args.init.name,
         "data_seconds": round(t_data, 1), "train_seconds": round(time.perf_counter() - t0 - t_data, 1),
     }

@@ -1,0 +1,128 @@
+"""Training the completion network on the real rigs' hidden pixels (CPU, minutes).
+
+    python -m bunraku.decompose.learned.train_completion \\
+        --samples ../shared/data/live2d-samples/cubism3 --cache /tmp/bunraku-decomp \\
+        -o OUT.safetensors [--poses 4 --steps N --seed S --lr LR]
+
+Examples (``completion.samples_from_stack``) come from the ground-truth part stacks
+(``corpus.gt_stack``) of Live2D original characters outside ``corpus.HELD_OUT_GROUPS``
+at the rest pose and random poses, rendered at ``dataset.RENDER`` px. Augmentation per
+batch: left-right mirror, colour replacement (channel permutation for a third,
+per-channel gains)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from bunraku.decompose.learned.completion import CompletionNet, completion_loss, samples_from_stack
+from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, import_samples, random_pose
+from bunraku.decompose.learned.dataset import RENDER
+from bunraku.decompose.learned.weights import save_weights
+
+
+def build(rigs, poses: int, seed: int, progress=None) -> tuple[np.ndarray, np.ndarray]:
+    xs, ys = [], []
+    for k, cr in enumerate(rigs):
+        rng = np.random.default_rng([seed, k])
+        for p in range(poses):
+            values = cr.rig.rest_values() if p == 0 else random_pose(cr.rig, rng)
+            x, y = samples_from_stack(gt_stack(cr.rig, values, RENDER))
+            xs.append(x)
+            ys.append(y)
+        if progress is not None:
+            progress(cr.name)
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def augment(x: torch.Tensor, y: torch.Tensor, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """x (B, 5, S, S), y (B, S, S) float in [0, 1]: mirror half, recolour all."""
+    x, y = x.clone(), y.clone()
+    flip = torch.rand(x.shape[0], generator=g) < 0.5
+    x[flip], y[flip] = x[flip].flip(3), y[flip].flip(2)
+    for i in range(x.shape[0]):
+        perm = torch.randperm(3, generator=g) if torch.rand(1, generator=g) < 1 / 3 else torch.arange(3)
+        gain = (0.75 + 0.5 * torch.rand(3, generator=g)).view(3, 1, 1)
+        x[i, :3] = (x[i, :3][perm] * gain).clamp(0, 1)
+    return x, y
+
+
+def train(x: np.ndarray, y: np.ndarray, steps: int, batch: int, lr: float, seed: int,
+          log_path: Path | None = None) -> CompletionNet:
+    torch.manual_seed(seed)
+    g = torch.Generator().manual_seed(seed)
+    net = CompletionNet()
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    rows = []
+    net.train()
+    bar = tqdm(range(steps), desc="train completion", unit="step")
+    for step in bar:
+        idx = torch.randint(0, xt.shape[0], (batch,), generator=g)
+        xb = xt[idx].float().div(255.0).permute(0, 3, 1, 2)
+        yb = yt[idx].float().div(255.0)
+        xb, yb = augment(xb, yb, g)
+        loss = completion_loss(net(xb), yb, xb)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        rows.append((step, loss.item()))
+        bar.set_postfix(loss=f"{rows[-1][1]:.3f}")
+    if log_path is not None:
+        with open(log_path, "w", newline="") as f:
+            csv.writer(f).writerows([("step", "loss"), *rows])
+    net.eval()
+    return net
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--samples", required=True, type=Path, help="live2d-samples/cubism3 folder")
+    ap.add_argument("--cache", required=True, type=Path, help="folder for imported bundles and samples")
+    ap.add_argument("-o", "--output", required=True, type=Path, help="weights file (.safetensors)")
+    ap.add_argument("--poses", type=int, default=4, help="poses per rig (first = rest)")
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    t0 = time.perf_counter()
+    args.cache.mkdir(parents=True, exist_ok=True)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    rigs = import_samples(args.samples, args.cache / "bundles")
+    train_rigs = [r for r in rigs if r.original and r.group not in HELD_OUT_GROUPS]
+    data = args.cache / f"completion-r{RENDER}-p{args.poses}-s{args.seed}.npz"
+    if data.is_file():
+        z = np.load(data)
+        x, y = z["X"], z["Y"]
+    else:
+        x, y = build(train_rigs, args.poses, args.seed,
+                     progress=lambda n: print(f"stacked {n}", file=sys.stderr))
+        np.savez(data, X=x, Y=y)
+    t_data = time.perf_counter() - t0
+    net = train(x, y, args.steps, args.batch, args.lr, args.seed, args.output.with_suffix(".csv"))
+    meta = {
+        "render": RENDER, "trained_on": sorted({f"{r.folder}/{r.name}" for r in train_rigs}),
+        "held_out_groups": list(HELD_OUT_GROUPS), "samples": int(x.shape[0]), "steps": args.steps,
+        "batch": args.batch, "lr": args.lr, "seed": args.seed, "poses": args.poses,
+        "data_seconds": round(t_data, 1), "train_seconds": round(time.perf_counter() - t0 - t_data, 1),
+    }
+    save_weights(net, meta, args.output)
+    print(json.dumps({k: v for k, v in meta.items() if k != "trained_on"}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
