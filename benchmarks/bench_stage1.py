@@ -8,9 +8,8 @@ learned completion network (the default decomposer). Inputs: each held-out rig
 (``corpus.HELD_OUT_GROUPS``, never trained on, and the third-party samples, never
 trained on) rendered at 512 px over white at the rest pose and random poses; ground
 truth: its drawables merged by part, one layer per draw-order run, at that pose
-(``corpus.gt_stack``). Static layers
-(the white background the gate separates) are dropped before scoring, as the ground
-truth has none. Also: the time to decompose a 1024 px illustration (median of 3, with
+(``corpus.gt_stack``). Static layers (the white background the gate separates) are
+dropped before scoring, as the ground truth has none. Also: the time to decompose a 1024 px illustration (median of 3, with
 the single-layer decomposer's time in the same run as the baseline). Needs the Live2D
 samples (``../shared/data``); writes ``out/bench_stage1.json`` and a contact sheet.
 """

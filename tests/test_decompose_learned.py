@@ -167,3 +167,17 @@ def test_ground_truth_stack_recomposes_the_render(samples_dir, folder):
         assert 10 * np.log10(255.0 ** 2 / max(mse, 1e-12)) > 45
         names = [l.name for l in gt.layers]
         assert len(set(names)) == len(names) and len(names) >= len(parts) - 1
+
+
+def test_an_enclosed_part_is_drawn_in_front():
+    from bunraku.decompose.learned.infer import enclosed_in_front
+
+    yy, xx = np.mgrid[:S, :S]
+    mouth = (xx - 32) ** 2 + (yy - 40) ** 2 <= 5 ** 2
+    face = ((xx - 32) ** 2 + (yy - 32) ** 2 <= 18 ** 2) & ~mouth
+    tail = ((xx - 58) ** 2 + (yy - 50) ** 2 <= 6 ** 2) & ~face & ~mouth
+    # back to front as a subclass table might give it: the mouth behind the face
+    parts = [("hair/tail", tail), ("mouth/lips", mouth), ("face/skin", face)]
+    assert [n for n, _ in enclosed_in_front(parts)] == ["hair/tail", "face/skin", "mouth/lips"]
+    # a part beside another, not inside it, keeps its place
+    assert [n for n, _ in enclosed_in_front(parts[::2])] == ["hair/tail", "face/skin"]

@@ -157,7 +157,7 @@ def samples_from_stack(stack) -> tuple[np.ndarray, np.ndarray]:
         if not (x[..., 4] > 0).any():
             continue
         xs.append(x)
-        ys.append(to_input(shape.astype(np.uint8) * 255, box, SIZE, nearest=True))
+        ys.append(to_input(shape.astype(np.uint8) * 255, box, SIZE, nearest=True, fill=0))
     if not xs:
         return np.zeros((0, SIZE, SIZE, IN_CHANNELS), np.uint8), np.zeros((0, SIZE, SIZE), np.uint8)
     return np.stack(xs), np.stack(ys)

@@ -34,12 +34,14 @@ def fit_box(alpha: np.ndarray, rng: np.random.Generator | None = None) -> tuple[
 
 
 def to_input(image: np.ndarray, box: tuple[int, int, int, int], size: int = INPUT,
-             nearest: bool = False) -> np.ndarray:
-    """The square ``box`` of ``image`` (zero outside the image) resized to size x size."""
+             nearest: bool = False, fill: int | None = None) -> np.ndarray:
+    """The square ``box`` of ``image`` resized to size x size; outside the image ``fill``
+    (default: ``BACKGROUND`` for a label map, ``nearest``; else 0)."""
     x, y, w, h = box
     pad = [(max(0, -y), max(0, y + h - image.shape[0])), (max(0, -x), max(0, x + w - image.shape[1]))]
     pad += [(0, 0)] * (image.ndim - 2)
-    fill = BACKGROUND if nearest else 0
+    if fill is None:
+        fill = BACKGROUND if nearest else 0
     big = np.pad(image, pad, constant_values=fill)
     crop = big[y + pad[0][0]: y + pad[0][0] + h, x + pad[1][0]: x + pad[1][0] + w]
     interp = cv2.INTER_NEAREST if nearest else cv2.INTER_AREA

@@ -10,7 +10,8 @@
    tails, ornaments, accessories) whose components split into a left and a right layer
    about the character's centre.
 4. Order: by the subclass's mean draw position in the training rigs (``meta
-   ["draw_order"]``), ties by x.
+   ["draw_order"]``), ties by x; then a part mostly enclosed by another is moved in
+   front of it (``enclosed_in_front``).
 5. Completion (``complete=True``): each layer continues behind the layers in front of
    it where the completion network (``completion``) predicts it does; without that
    network (the classical floor), within its convex hull (per component). Either way
@@ -49,6 +50,7 @@ MIN_PX = 24
 EXTEND_PX = 2
 FEATHER_SIGMA = 0.7
 SPLIT_BY_SIDE = ("hair/tail", "head_accessory/ornament", "torso/accessory")
+ENCLOSED = 0.6
 COMPLETION_NAME = "completion.safetensors"
 
 
@@ -140,7 +142,7 @@ class LearnedDecomposer(Decomposer):
             else:
                 parts.append((sub, mask))
         parts.sort(key=lambda p: (self.order[p[0].split(" ")[0]], np.nonzero(p[1])[1].mean()))
-        return parts
+        return enclosed_in_front(parts)
 
     def decompose(self, image: np.ndarray) -> LayerStack:
         h, w = image.shape[:2]
@@ -184,6 +186,40 @@ class LearnedDecomposer(Decomposer):
         if self.completion_net is not None and visible.sum() >= completion.MIN_VISIBLE_PX:
             return completion.predict(self.completion_net, colour, visible, in_front)
         return hull_mask(visible) & in_front
+
+
+def enclosed_in_front(parts: list[tuple[str, np.ndarray]]) -> list[tuple[str, np.ndarray]]:
+    """``parts`` (back to front) reordered so that a part mostly enclosed by another
+    (``ENCLOSED`` of the pixels just outside it belong to that one: an eye in the face, a
+    mouth in the face, a ribbon in the hair) is drawn in front of it. A region surrounded
+    by another is far more often a part lying on it than a hole in it showing what is
+    behind, and the subclass table cannot tell two close positions apart (it puts
+    mouth/lips just behind face/skin)."""
+    if not parts:
+        return parts
+    k = np.ones((3, 3), np.uint8)
+    owner = np.full(parts[0][1].shape, -1, np.int64)  # the part index of every pixel
+    for i, (_, m) in enumerate(parts):
+        owner[m] = i
+    encloser: list[int | None] = []
+    for i, (_, m) in enumerate(parts):
+        ring = (cv2.dilate(m.astype(np.uint8), k) > 0) & ~m
+        n = int(ring.sum())
+        share = np.bincount(owner[ring] + 1, minlength=len(parts) + 1)[1:] / max(n, 1)
+        share[i] = 0.0
+        best = int(np.argmax(share))
+        encloser.append(best if share[best] >= ENCLOSED else None)
+    order = list(range(len(parts)))
+    for _ in range(len(parts)):  # enough passes for any chain of enclosures
+        moved = False
+        for a, b in enumerate(encloser):
+            if b is not None and order.index(a) < order.index(b) and encloser[b] != a:
+                order.remove(a)
+                order.insert(order.index(b) + 1, a)
+                moved = True
+        if not moved:
+            break
+    return [parts[i] for i in order]
 
 
 def hull_mask(mask: np.ndarray) -> np.ndarray:

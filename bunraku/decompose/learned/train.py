@@ -158,10 +158,11 @@ def main(argv: list[str] | None = None) -> int:
         "samples": int(x.shape[0]), "tune_blocks": net.tune_blocks, "steps": args.steps,
         "batch": args.batch, "lr": args.lr, "seed": args.seed, "poses": args.poses,
         "init": None if args.init is None else args.init.name,
-        "data_seconds": round(t_data, 1), "train_seconds": round(time.perf_counter() - t0 - t_data, 1),
     }
+    # Times go to the log, not into the file: the same command must write the same bytes.
+    times = {"data_seconds": round(t_data, 1), "train_seconds": round(time.perf_counter() - t0 - t_data, 1)}
     save_weights(net, meta, args.output)
-    print(json.dumps({k: v for k, v in meta.items() if k not in ("draw_order", "trained_on")}))
+    print(json.dumps({k: v for k, v in meta.items() if k not in ("draw_order", "trained_on")} | times))
     return 0
 
 

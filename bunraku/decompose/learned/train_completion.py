@@ -2,7 +2,7 @@
 
     python -m bunraku.decompose.learned.train_completion \\
         --samples ../shared/data/live2d-samples/cubism3 --cache /tmp/bunraku-decomp \\
-        -o OUT.safetensors [--poses 4 --steps N --seed S --lr LR]
+        -o OUT.safetensors [--poses 6 --steps N --seed S --lr LR --threads 1]
 
 Examples (``completion.samples_from_stack``) come from the ground-truth part stacks
 (``corpus.gt_stack``) of Live2D original characters outside ``corpus.HELD_OUT_GROUPS``
@@ -90,9 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", required=True, type=Path, help="live2d-samples/cubism3 folder")
     ap.add_argument("--cache", required=True, type=Path, help="folder for imported bundles and samples")
     ap.add_argument("-o", "--output", required=True, type=Path, help="weights file (.safetensors)")
-    ap.add_argument("--poses", type=int, default=4, help="poses per rig (first = rest)")
-    ap.add_argument("--steps", type=int, default=1500)
-    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--poses", type=int, default=6, help="poses per rig (first = rest)")
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
@@ -117,10 +117,11 @@ def main(argv: list[str] | None = None) -> int:
         "render": RENDER, "trained_on": sorted({f"{r.folder}/{r.name}" for r in train_rigs}),
         "held_out_groups": list(HELD_OUT_GROUPS), "samples": int(x.shape[0]), "steps": args.steps,
         "batch": args.batch, "lr": args.lr, "seed": args.seed, "poses": args.poses,
-        "data_seconds": round(t_data, 1), "train_seconds": round(time.perf_counter() - t0 - t_data, 1),
     }
+    # Times go to the log, not into the file: the same command must write the same bytes.
+    times = {"data_seconds": round(t_data, 1), "train_seconds": round(time.perf_counter() - t0 - t_data, 1)}
     save_weights(net, meta, args.output)
-    print(json.dumps({k: v for k, v in meta.items() if k != "trained_on"}))
+    print(json.dumps({k: v for k, v in meta.items() if k != "trained_on"} | times))
     return 0
 
 
