@@ -16,7 +16,6 @@ encoder blocks at ``lr * ENCODER_LR``: they start from ImageNet and should move 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -25,10 +24,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
-from bunraku.decompose.learned.corpus import BACKGROUND, HELD_OUT_GROUPS, CorpusRig, import_samples
+from bunraku.decompose.learned.corpus import BACKGROUND, HELD_OUT_GROUPS, CorpusRig
 from bunraku.decompose.learned.dataset import INPUT, RENDER, build_samples
+from bunraku.decompose.learned.fit import add_common_args, cached, fit, training_rigs
 from bunraku.decompose.learned.net import IN_CHANNELS, WIDTHS, SegNet, make_input
 from bunraku.decompose.learned.weights import save_weights
 from bunraku.rig.taxonomy import SUBCLASS_IDS, mirror_subclass
@@ -91,62 +90,37 @@ def train(x: np.ndarray, y: np.ndarray, steps: int, batch: int, lr: float, seed:
     dec = [p for n, p in net.named_parameters() if p.requires_grad and not n.startswith("encoder.")]
     groups = [{"params": dec, "lr": lr}] + ([{"params": enc, "lr": lr * ENCODER_LR}] if enc else [])
     opt = torch.optim.AdamW(groups, lr=lr, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=[gr["lr"] for gr in groups],
-                                                total_steps=steps, pct_start=0.1)
     weights = class_weights(y)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
-    rows = []
-    net.train()
-    bar = tqdm(range(steps), desc="train segnet", unit="step")
-    for step in bar:
+
+    def batch_loss() -> torch.Tensor:
         idx = torch.randint(0, xt.shape[0], (batch,), generator=g)
         xb, yb = augment(xt[idx], yt[idx], g)
         target = yb.long()
         target[target == BACKGROUND] = -100
-        loss = F.cross_entropy(net(make_input(xb)), target, weight=weights, ignore_index=-100)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        rows.append((step, loss.item()))
-        bar.set_postfix(loss=f"{rows[-1][1]:.3f}")
-    if log_path is not None:
-        with open(log_path, "w", newline="") as f:
-            csv.writer(f).writerows([("step", "loss"), *rows])
-    net.eval()
-    return net
+        return F.cross_entropy(net(make_input(xb)), target, weight=weights, ignore_index=-100)
+
+    return fit(net, opt, steps, batch_loss, "train segnet", log_path)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--samples", required=True, type=Path, help="live2d-samples/cubism3 folder")
-    ap.add_argument("--cache", required=True, type=Path, help="folder for imported bundles and samples")
-    ap.add_argument("-o", "--output", required=True, type=Path, help="weights file (.safetensors)")
-    ap.add_argument("--poses", type=int, default=32, help="poses per rig (first = rest)")
-    ap.add_argument("--steps", type=int, default=1200)
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--lr", type=float, default=2e-3)
+    add_common_args(ap, poses=32, steps=1200)
     ap.add_argument("--tune-blocks", type=int, default=5,
                     help="last encoder blocks fine-tuned (0: the ImageNet encoder stays frozen)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", type=Path, default=None, help="warm-start from these weights")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
-    args.cache.mkdir(parents=True, exist_ok=True)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    rigs = import_samples(args.samples, args.cache / "bundles",
-                          progress=lambda n: print(f"imported {n}", file=sys.stderr))
-    train_rigs = [r for r in rigs if r.original and r.group not in HELD_OUT_GROUPS]
-    data = args.cache / f"samples-i{INPUT}-r{RENDER}-p{args.poses}-s{args.seed}.npz"
-    if data.is_file():
-        z = np.load(data)
-        x, y = z["X"], z["Y"]
-    else:
+    train_rigs = training_rigs(args)
+
+    def render_samples() -> dict[str, np.ndarray]:
         x, y, groups = build_samples(train_rigs, args.poses, args.seed,
                                      progress=lambda n: print(f"rendered {n}", file=sys.stderr))
-        np.savez(data, X=x, Y=y, G=np.array(groups))
+        return {"X": x, "Y": y, "G": np.array(groups)}
+
+    data = cached(args.cache / f"samples-i{INPUT}-r{RENDER}-p{args.poses}-s{args.seed}.npz", render_samples)
+    x, y = data["X"], data["Y"]
     t_data = time.perf_counter() - t0
     net = train(x, y, args.steps, args.batch, args.lr, args.seed,
                 args.output.with_suffix(".csv"), args.init, args.tune_blocks)

@@ -13,7 +13,6 @@ per-channel gains)."""
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -21,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from bunraku.decompose.learned.completion import CompletionNet, completion_loss, samples_from_stack
-from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, import_samples, random_pose
+from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, random_pose
 from bunraku.decompose.learned.dataset import RENDER
+from bunraku.decompose.learned.fit import add_common_args, cached, fit, training_rigs
 from bunraku.decompose.learned.weights import save_weights
 
 
@@ -61,56 +60,28 @@ def train(x: np.ndarray, y: np.ndarray, steps: int, batch: int, lr: float, seed:
     g = torch.Generator().manual_seed(seed)
     net = CompletionNet()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.1)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
-    rows = []
-    net.train()
-    bar = tqdm(range(steps), desc="train completion", unit="step")
-    for step in bar:
+
+    def batch_loss() -> torch.Tensor:
         idx = torch.randint(0, xt.shape[0], (batch,), generator=g)
         xb = xt[idx].float().div(255.0).permute(0, 3, 1, 2)
         yb = yt[idx].float().div(255.0)
         xb, yb = augment(xb, yb, g)
-        loss = completion_loss(net(xb), yb, xb)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        rows.append((step, loss.item()))
-        bar.set_postfix(loss=f"{rows[-1][1]:.3f}")
-    if log_path is not None:
-        with open(log_path, "w", newline="") as f:
-            csv.writer(f).writerows([("step", "loss"), *rows])
-    net.eval()
-    return net
+        return completion_loss(net(xb), yb, xb)
+
+    return fit(net, opt, steps, batch_loss, "train completion", log_path)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--samples", required=True, type=Path, help="live2d-samples/cubism3 folder")
-    ap.add_argument("--cache", required=True, type=Path, help="folder for imported bundles and samples")
-    ap.add_argument("-o", "--output", required=True, type=Path, help="weights file (.safetensors)")
-    ap.add_argument("--poses", type=int, default=6, help="poses per rig (first = rest)")
-    ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
+    add_common_args(ap, poses=6, steps=1000)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
-    args.cache.mkdir(parents=True, exist_ok=True)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    rigs = import_samples(args.samples, args.cache / "bundles")
-    train_rigs = [r for r in rigs if r.original and r.group not in HELD_OUT_GROUPS]
-    data = args.cache / f"completion-r{RENDER}-p{args.poses}-s{args.seed}.npz"
-    if data.is_file():
-        z = np.load(data)
-        x, y = z["X"], z["Y"]
-    else:
-        x, y = build(train_rigs, args.poses, args.seed,
-                     progress=lambda n: print(f"stacked {n}", file=sys.stderr))
-        np.savez(data, X=x, Y=y)
+    train_rigs = training_rigs(args)
+    data = cached(args.cache / f"completion-r{RENDER}-p{args.poses}-s{args.seed}.npz", lambda: dict(zip(
+        "XY", build(train_rigs, args.poses, args.seed, progress=lambda n: print(f"stacked {n}", file=sys.stderr)))))
+    x, y = data["X"], data["Y"]
     t_data = time.perf_counter() - t0
     net = train(x, y, args.steps, args.batch, args.lr, args.seed, args.output.with_suffix(".csv"))
     meta = {
