@@ -116,6 +116,9 @@ def test_weights_roundtrip_and_mismatch(tmp_path):
     from safetensors.torch import load_file, save_file
     with safe_open(str(path), "pt") as f:
         header = f.metadata()
+    # one metadata entry: safetensors orders several differently from one process to the
+    # next, and the same weights must be the same bytes
+    assert list(header) == ["bunraku"]
     tensors = load_file(str(path))
     tensors.pop(next(iter(tensors)))
     save_file(tensors, str(path), metadata=header)

@@ -19,13 +19,17 @@ from bunraku.decompose.learned.net import SegNet
 from bunraku.errors import UserError
 
 WEIGHTS_NAME = "segnet.safetensors"
+HEADER_KEY = "bunraku"
 
 
 def save_weights(net: nn.Module, meta: dict, path: Path) -> None:
     """``meta``: JSON-serialisable (labels, input size, draw-order table, provenance)."""
     tensors = {k: v.detach().contiguous() for k, v in net.trainable_state().items()}
     tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata={"arch": json.dumps(net.arch()), "meta": json.dumps(meta)})
+    # One metadata entry: safetensors writes several in hash-map order, which changes from
+    # one process to the next, and the same weights must give the same bytes.
+    header = json.dumps({"arch": net.arch(), "meta": meta})
+    save_file(tensors, str(tmp), metadata={HEADER_KEY: header})
     tmp.replace(path)
 
 
@@ -33,10 +37,10 @@ def load_weights(path: Path, cls: type = SegNet) -> tuple[nn.Module, dict]:
     """(network of class ``cls`` in eval mode, meta)."""
     try:
         with safe_open(str(path), "pt") as f:
-            header = f.metadata() or {}
-        arch, meta = json.loads(header["arch"]), json.loads(header["meta"])
+            header = json.loads((f.metadata() or {})[HEADER_KEY])
+        arch, meta = header["arch"], header["meta"]
         tensors = load_file(str(path))
-    except (OSError, KeyError, ValueError, SafetensorError) as e:
+    except (OSError, KeyError, TypeError, ValueError, SafetensorError) as e:
         raise UserError(f"{path}: not a decomposer weights file ({type(e).__name__}: {e})") from None
     try:
         net = cls.from_arch(arch)
