@@ -158,6 +158,7 @@ def test_ground_truth_stack_recomposes_the_render(samples_dir, folder):
     from bunraku.corpus import find_models, load_source
     from bunraku.corpus.convert import to_rig
     from bunraku.decompose.learned.corpus import gt_stack, random_pose
+    from bunraku.bench.image import psnr
     from bunraku.render import render
 
     (model,) = [m for m in find_models(samples_dir / folder) if m.name.endswith(".model3.json")]
@@ -165,9 +166,8 @@ def test_ground_truth_stack_recomposes_the_render(samples_dir, folder):
     parts = {l.part or l.id for l in rig.layers}
     for values in (rig.rest_values(), random_pose(rig, np.random.default_rng(3))):
         gt = gt_stack(rig, values, 256)
-        truth = render(rig, values, size=256, background=(255, 255, 255))[..., :3].astype(np.float64)
-        mse = np.mean((composite(gt).astype(np.float64) - truth) ** 2)
-        assert 10 * np.log10(255.0 ** 2 / max(mse, 1e-12)) > 45
+        truth = render(rig, values, size=256, background=(255, 255, 255))[..., :3]
+        assert psnr(composite(gt), truth, 255.0) > 45
         names = [l.name for l in gt.layers]
         assert len(set(names)) == len(names) and len(names) >= len(parts) - 1
 

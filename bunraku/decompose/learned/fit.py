@@ -32,14 +32,20 @@ def add_common_args(ap: argparse.ArgumentParser, poses: int, steps: int) -> None
 
 def training_rigs(args: argparse.Namespace):
     """The Live2D original characters outside ``corpus.HELD_OUT_GROUPS`` among the
-    samples (imported into ``args.cache`` once); also makes the output's folder."""
+    samples (imported into ``args.cache`` once)."""
     from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, import_samples
 
     args.cache.mkdir(parents=True, exist_ok=True)
-    args.output.parent.mkdir(parents=True, exist_ok=True)
     rigs = import_samples(args.samples, args.cache / "bundles",
                           progress=lambda n: print(f"imported {n}", file=sys.stderr))
     return [r for r in rigs if r.original and r.group not in HELD_OUT_GROUPS]
+
+
+def colour_draw(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """One sample's colour replacement: (channel permutation, identity for two thirds of
+    the samples; per-channel gains in [0.75, 1.25])."""
+    perm = torch.randperm(3, generator=g) if torch.rand(1, generator=g) < 1 / 3 else torch.arange(3)
+    return perm, 0.75 + 0.5 * torch.rand(3, generator=g)
 
 
 def cached(path: Path, make: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:

@@ -27,7 +27,7 @@ import torch.nn.functional as F
 
 from bunraku.decompose.learned.corpus import BACKGROUND, HELD_OUT_GROUPS, CorpusRig
 from bunraku.decompose.learned.dataset import INPUT, RENDER, build_samples
-from bunraku.decompose.learned.fit import add_common_args, cached, fit, training_rigs
+from bunraku.decompose.learned.fit import add_common_args, cached, colour_draw, fit, training_rigs
 from bunraku.decompose.learned.net import IN_CHANNELS, WIDTHS, SegNet, make_input
 from bunraku.decompose.learned.weights import save_weights
 from bunraku.rig.taxonomy import SUBCLASS_IDS, mirror_subclass
@@ -44,10 +44,8 @@ def augment(x: torch.Tensor, y: torch.Tensor, g: torch.Generator) -> tuple[torch
     y[flip] = MIRROR[y[flip].flip(2).long()].to(y.dtype)
     rgb = x[..., :3].float()
     for i in range(x.shape[0]):
-        if torch.rand(1, generator=g) < 1 / 3:
-            rgb[i] = rgb[i][..., torch.randperm(3, generator=g)]
-        gain = 0.75 + 0.5 * torch.rand(3, generator=g)
-        rgb[i] = rgb[i] * gain
+        perm, gain = colour_draw(g)
+        rgb[i] = rgb[i][..., perm] * gain
     x[..., :3] = rgb.clamp(0, 255).round().to(torch.uint8)
     return x, y
 
@@ -112,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
+    args.output.parent.mkdir(parents=True, exist_ok=True)
     train_rigs = training_rigs(args)
 
     def render_samples() -> dict[str, np.ndarray]:

@@ -24,7 +24,7 @@ import torch
 from bunraku.decompose.learned.completion import CompletionNet, completion_loss, samples_from_stack
 from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, random_pose
 from bunraku.decompose.learned.dataset import RENDER
-from bunraku.decompose.learned.fit import add_common_args, cached, fit, training_rigs
+from bunraku.decompose.learned.fit import add_common_args, cached, colour_draw, fit, training_rigs
 from bunraku.decompose.learned.weights import save_weights
 
 
@@ -48,9 +48,8 @@ def augment(x: torch.Tensor, y: torch.Tensor, g: torch.Generator) -> tuple[torch
     flip = torch.rand(x.shape[0], generator=g) < 0.5
     x[flip], y[flip] = x[flip].flip(3), y[flip].flip(2)
     for i in range(x.shape[0]):
-        perm = torch.randperm(3, generator=g) if torch.rand(1, generator=g) < 1 / 3 else torch.arange(3)
-        gain = (0.75 + 0.5 * torch.rand(3, generator=g)).view(3, 1, 1)
-        x[i, :3] = (x[i, :3][perm] * gain).clamp(0, 1)
+        perm, gain = colour_draw(g)
+        x[i, :3] = (x[i, :3][perm] * gain.view(3, 1, 1)).clamp(0, 1)
     return x, y
 
 
@@ -78,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
+    args.output.parent.mkdir(parents=True, exist_ok=True)
     train_rigs = training_rigs(args)
     data = cached(args.cache / f"completion-r{RENDER}-p{args.poses}-s{args.seed}.npz", lambda: dict(zip(
         "XY", build(train_rigs, args.poses, args.seed, progress=lambda n: print(f"stacked {n}", file=sys.stderr)))))
