@@ -184,3 +184,42 @@ def test_an_enclosed_part_is_drawn_in_front():
     assert [n for n, _ in enclosed_in_front(parts)] == ["hair/tail", "face/skin", "mouth/lips"]
     # a part beside another, not inside it, keeps its place
     assert [n for n, _ in enclosed_in_front(parts[::2])] == ["hair/tail", "face/skin"]
+
+
+def test_large_pieces_of_one_subclass_are_layers_of_their_own():
+    # two large skin regions (hands, say) and a speck of skin near the right one
+    image = np.zeros((S, S, 4), np.uint8)
+    left, right, speck = _disk(14, 32, 9), _disk(48, 32, 9), _disk(48, 50, 2)
+    image[left | right | speck] = (240, 200, 180, 255)
+    labels = np.where(left | right | speck, SKIN, -1)
+    stack = FixedSegmentation(labels, complete=False).decompose(image)
+    assert [l.name for l in stack.layers] == ["face/skin", "face/skin #2"]
+    assert [l.cls for l in stack.layers] == ["face/skin", "face/skin"]
+    xs = sorted(l.box[0] for l in stack.layers)
+    assert xs[0] < 10 and xs[1] > 32
+    # the speck (below the split size) went to the layer nearest to it
+    ys = {l.box[0]: l.box[1] + l.box[3] for l in stack.layers}
+    assert ys[xs[1]] >= ys[xs[0]] + 8
+
+
+def test_no_layer_continues_under_the_soft_silhouette():
+    # a face whose right half is covered by hair, with an anti-aliased outline (alpha
+    # ramps over ~2 px)
+    yy, xx = np.mgrid[:S, :S].astype(np.float64)
+    cover = np.clip(20.5 - np.hypot(xx - 32, yy - 32), 0, 1)
+    hair = xx >= 32
+    image = np.zeros((S, S, 4), np.uint8)
+    image[..., :3] = np.where(hair[..., None], (60, 30, 20), (240, 200, 180))
+    image[..., 3] = np.round(cover * 255)
+    labels = np.where(cover > 0, np.where(hair, TAIL, SKIN), -1)
+    d = FixedSegmentation(labels, complete=True)
+    d.order["hair/tail"] = 0.9  # in front of the face
+    stack = d.decompose(image)
+    face = next(l for l in stack.layers if l.cls == "face/skin")
+    x, y, w, h = face.box
+    assert face.texture[32 - y, 33 - x, 3] == 255  # the face continues behind the hair
+    # ... but not under the hair's soft rim, where it would show through the outline
+    a = image[..., 3:].astype(np.float64) / 255.0
+    flat = np.round(image[..., :3] * a + 255 * (1 - a)).astype(int)
+    rim = (image[..., 3] > 0) & (image[..., 3] < 255)
+    assert np.abs(composite(stack).astype(int) - flat).max(-1)[rim].max() <= 1

@@ -1,11 +1,15 @@
 """Classical completion of hidden or unknown pixels: pull-push (a smooth membrane fill).
 
 Known pixels are averaged down an image pyramid (pull) and every unknown pixel takes the
-nearest coarser level's average, blended back up (push). O(pixels), no iteration to
-converge, smooth across large holes where cv2.inpaint (Telea) is slow and streaky."""
+coarser level's estimate, bilinearly upsampled and blended back up (push). O(pixels), no
+iteration to converge, smooth across large holes where cv2.inpaint (Telea) is slow and
+streaky. Bilinear rather than nearest upsampling: with nearest, a hole showed the coarse
+cells as flat squares (and the colour error on the real rigs' hidden pixels was 0.0789
+against 0.0767, ``benchmarks/bench_completion.py``)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 
@@ -33,7 +37,10 @@ def pull_push(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     filled = cv / np.maximum(cw, 1e-12)[..., None]
     for lw, lv in reversed(levels[:-1]):
         h, wd = lw.shape
-        up = np.repeat(np.repeat(filled, 2, axis=0), 2, axis=1)[:h, :wd]
+        ch, cw_ = filled.shape[:2]
+        # cv2's half-pixel centres put each coarse cell's value at its 2x2 block's centre
+        up = cv2.resize(filled, (2 * cw_, 2 * ch), interpolation=cv2.INTER_LINEAR)
+        up = up.reshape(2 * ch, 2 * cw_, -1)[:h, :wd]
         # Partly known coarse cells blend their own average with the coarser estimate.
         a = np.clip(lw, 0.0, 1.0)[..., None]
         own = lv / np.maximum(lw, 1e-12)[..., None]
