@@ -20,7 +20,10 @@ against the true rig's loop (PSNR and SSIM over white):
   "Cross-Decomposer").
 
 Frame 0 of every loop is the rest pose: its scores are the paper's rest-pose control
-(how well the rig reproduces the illustration before anything moves). Also times
+(how well the rig reproduces the illustration before anything moves). The shipped Stage 2
+was trained on the held-out originals; for a clean split pass ``--checkpoint`` a Stage 2
+trained without them (``bunraku train ... --exclude hiyori haruto koharu rice``): the
+groups its record says it left out count as never trained on. Also times
 ``bunraku rig`` on a 1024 px illustration end to end (read, decompose, mesh, Stage 2,
 write the bundle; median of 3) against the same run from the true layers (no Stage 1)
 as the baseline. Needs the Live2D samples (``../shared/data``); writes
@@ -87,6 +90,7 @@ def main() -> int:
         print(f"{args.samples} is absent: this benchmark needs the Live2D samples")
         return 0
     ckpt = load_checkpoint(args.checkpoint)
+    unseen = set(ckpt.record.get("excluded_groups", []))
     rigs = import_samples(args.samples, args.cache / "bundles")
     held = [r for r in rigs if r.group in HELD_OUT_GROUPS or not r.original][: args.limit]
     decomposers = {"single layer + Stage 2": make_decomposer("single"),
@@ -109,7 +113,8 @@ def main() -> int:
         params = [p for p in PREVIEW_PARAMS if p in ids and all(
             p in {q.id for q in r.parameters} for r in rigs_by.values())]
         truth = loop_frames(true_rig, params, args.frames)
-        case = {"rig": f"{cr.folder}/{cr.name}", "stage2_trained_on_it": cr.original,
+        case = {"rig": f"{cr.folder}/{cr.name}", "stage2_trained_on_it": cr.original and cr.group not in unseen,
+                "original": cr.original,
                 "params": params, "layers": {n: len(r.layers) for n, r in rigs_by.items()}}
         case["still image"] = frame_scores([image[..., :3]] * len(truth), truth, args.frames)
         shown = {}
@@ -125,8 +130,10 @@ def main() -> int:
         sheet.append([truth[k], *(shown[n][k] for n in rigs_by)])
 
     summary = {}
-    for label, keep in (("held-out from Stage 1 only (Stage 2 trained on them)", lambda c: c["stage2_trained_on_it"]),
-                        ("third-party (never trained on by either stage)", lambda c: not c["stage2_trained_on_it"]),
+    for label, keep in (("held-out originals, Stage 2 trained on them", lambda c: c["stage2_trained_on_it"]),
+                        ("held-out originals, never trained on by either stage",
+                         lambda c: c["original"] and not c["stage2_trained_on_it"]),
+                        ("third-party (never trained on by either stage)", lambda c: not c["original"]),
                         ("all", lambda c: True)):
         sel = [c for c in cases if keep(c)]
         if sel:

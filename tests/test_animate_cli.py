@@ -94,6 +94,13 @@ def test_pack_train_eval_end_to_end(tmp_path, example_paths, capsys):
     assert main(["train", "--pack", str(pack), "-o", str(ck), "--d-model", "32", "--blocks", "1",
                  "--epochs", "1", "--max-vertices", "8", "--max-tokens", "200"]) == 0
     assert (ck / "MODEL_CARD.md").is_file() and load(ck).model.cfg.d_model == 32
+    group = manifest["characters"][0]["group"]
+    capsys.readouterr()
+    for bad, says in ((["--exclude", "nosuchgroup"], "no character of group nosuchgroup"),
+                      (["--exclude", group], "leaves no character")):
+        assert main(["train", "--pack", str(pack), "-o", str(tmp_path / "ck2"), "--epochs", "1", *bad]) == 2
+        assert says in capsys.readouterr().err
+    assert not (tmp_path / "ck2").exists()
     capsys.readouterr()
     assert main(["eval", "--checkpoint", str(ck), str(bundle), "--json", "--layers", "eyes"]) == 0
     s = json.loads(capsys.readouterr().out)

@@ -64,7 +64,9 @@ def model_card(name: str, record: dict, manifests: list[dict], results: dict | N
     are given, and the command that reproduces it."""
     m = record["model"]
     # One entry per character file: the same file may come in several packs (meshes).
-    chars = list({c["name"]: c for man in manifests for c in man["characters"] if not c.get("augmented")}.values())
+    out = set(record.get("excluded_groups", []))
+    chars = list({c["name"]: c for man in manifests for c in man["characters"]
+                  if not c.get("augmented") and c["group"] not in out}.values())
     cats: dict[str, list[str]] = {}
     for c in chars:
         cats.setdefault(c.get("licence", "unknown"), []).append(c["name"])
@@ -88,7 +90,8 @@ def model_card(name: str, record: dict, manifests: list[dict], results: dict | N
         "## Training data", "",
         f"{len(chars)} characters in {len({c['group'] for c in chars})} same-character groups; "
         f"mesh: {', '.join(sorted({man['mesh'] for man in manifests}))}; augmented copies: "
-        f"{len({c['name'] for man in manifests for c in man['characters'] if c.get('augmented')})}.", "",
+        f"{len({c['name'] for man in manifests for c in man['characters'] if c.get('augmented') and c['group'] not in out})}."
+        + (f" Left out (`--exclude`): {', '.join(sorted(out))}." if out else ""), "",
     ]
     for cat, names in sorted(cats.items()):
         lines.append(f"- {cat}: {', '.join(sorted(names))}")
@@ -128,6 +131,13 @@ def _train(args) -> int:
     if out.exists() and not args.force and not args.resume:
         raise UserError(f"{out}: already exists (pass --force to replace it, or --resume)")
     chars, manifests = load_packs(args.pack)
+    if args.exclude:
+        missing = sorted(set(args.exclude) - {c.group for c in chars})
+        if missing:
+            raise UserError(f"--exclude: no character of group {', '.join(missing)} in the packs")
+        chars = [c for c in chars if c.group not in args.exclude]
+        if not chars:
+            raise UserError("--exclude: it leaves no character to train on")
     vocab = _vocab(args.vocab)
     cfg = _model_cfg(args, manifests[0]["feature_dim"], vocab)
     init = None
@@ -140,7 +150,8 @@ def _train(args) -> int:
     model, info = train(chars, vocab, cfg, _train_cfg(args), out_dir=work, resume=args.resume, init=init)
     results = json.loads(Path(args.card_results).read_text()) if args.card_results else None
     record_extra = {"name": args.name or out.name, "parameters": count_parameters(model), "training": info,
-                    "support": support(chars, vocab), "packs": [m.get("mesh") for m in manifests]}
+                    "support": support(chars, vocab), "packs": [m.get("mesh") for m in manifests],
+                    "excluded_groups": sorted(args.exclude or [])}
     command = "bunraku " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if args.command_line is None else args.command_line
     record = {"model": cfg.to_dict(), "encoder": manifests[0]["encoder"], **record_extra}
     card = model_card(args.name or out.name, record, manifests, results, command)
@@ -255,6 +266,8 @@ def register(sub) -> None:
     p.add_argument("--warm-start", default=None, metavar="CKPT",
                    help="initialise from a checkpoint (parameter rows copied by name)")
     p.add_argument("--resume", action="store_true", help="continue from CKPT_DIR.work/train_state.pt")
+    p.add_argument("--exclude", nargs="+", default=None, metavar="GROUP",
+                   help="leave out these same-character groups (hold characters out of a benchmark)")
     p.add_argument("--name", default=None, help="checkpoint name in its record and card (default: the folder name)")
     p.add_argument("--card-results", default=None, metavar="JSON",
                    help="bunraku eval --cv --json output to put in the model card")
