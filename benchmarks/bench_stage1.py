@@ -169,7 +169,7 @@ def _case(cr, k: int, p: int, cache: Path) -> tuple[LayerStack, np.ndarray]:
 
 def _gate_bench() -> int:
     """Soft alpha IoU of the gate against the true alpha: the example's flattened image
-    over three colours, lossless and JPEG q95 / q85."""
+    over three colours and two gradients (linear, vignette), lossless and JPEG q95 / q85."""
     import io
 
     from bunraku.decompose.gate import gate
@@ -177,9 +177,15 @@ def _gate_bench() -> int:
 
     im = np.array(Image.open(example_flat_png_path()).convert("RGBA")).astype(np.float64)
     a = im[..., 3] / 255.0
+    h, w = a.shape
+    u, v = np.meshgrid(np.linspace(0, 1, w), np.linspace(0, 1, h))
+    r2 = ((u - 0.5) ** 2 + (v - 0.5) ** 2)[..., None] / 0.5
+    backgrounds = {str(c): np.array(c, np.float64) for c in [(255, 255, 255), (40, 90, 160), (230, 200, 180)]}
+    backgrounds["linear gradient"] = (1 - v[..., None]) * (120, 170, 230) + v[..., None] * (245, 215, 225)
+    backgrounds["vignette"] = (1 - r2) * (250, 240, 200) + r2 * (150, 110, 70)
     print("| background | encoding | gate soft alpha IoU |\n|---|---|---|")
-    for bg in [(255, 255, 255), (40, 90, 160), (230, 200, 180)]:
-        flat = np.round(im[..., :3] * a[..., None] + np.array(bg) * (1 - a[..., None])).astype(np.uint8)
+    for name, bg in backgrounds.items():
+        flat = np.round(im[..., :3] * a[..., None] + bg * (1 - a[..., None])).astype(np.uint8)
         for q in (None, 95, 85):
             f = flat
             if q is not None:
@@ -188,7 +194,7 @@ def _gate_bench() -> int:
                 f = np.array(Image.open(buf))
             g = gate(np.dstack([f, np.full(f.shape[:2], 255, np.uint8)]))
             iou = np.minimum(g.alpha, a).sum() / np.maximum(g.alpha, a).sum()
-            print(f"| {bg} | {'PNG' if q is None else f'JPEG q{q}'} | {iou:.4f} |")
+            print(f"| {name} | {'PNG' if q is None else f'JPEG q{q}'} | {iou:.4f} |")
     return 0
 
 

@@ -93,7 +93,28 @@ def test_gate_noisy_background_is_kept():
     noisy = np.dstack([rng.integers(0, 256, (32, 32, 3), dtype=np.uint8),
                        np.full((32, 32), 255, np.uint8)])
     g = gate(noisy)
-    assert g.background is None and (g.alpha == 1).all() and "not one colour" in g.notes[0]
+    assert g.background is None and (g.alpha == 1).all() and "neither one colour" in g.notes[0]
+
+
+def _gradient(h, w, kind):
+    """(H, W, 3) float: a background that is not one colour."""
+    u, v = np.meshgrid(np.linspace(0, 1, w), np.linspace(0, 1, h))
+    if kind == "linear":  # sky blue at the top to pale pink at the bottom
+        t = v[..., None]
+        return (1 - t) * np.array([120, 170, 230]) + t * np.array([245, 215, 225])
+    r2 = ((u - 0.5) ** 2 + (v - 0.5) ** 2)[..., None] / 0.5  # vignette, light in the middle
+    return (1 - r2) * np.array([250, 240, 200]) + r2 * np.array([150, 110, 70])
+
+
+@pytest.mark.parametrize("kind", ["linear", "vignette"])
+def test_gate_on_a_gradient_background(example_rgba, kind):
+    h, w = example_rgba.shape[:2]
+    a = example_rgba[..., 3:] / 255.0
+    flat = np.round(example_rgba[..., :3] * a + _gradient(h, w, kind) * (1 - a)).astype(np.uint8)
+    g = gate(np.dstack([flat, np.full((h, w), 255, np.uint8)]))
+    truth = a[..., 0]
+    assert np.minimum(g.alpha, truth).sum() / np.maximum(g.alpha, truth).sum() > 0.97
+    assert g.background is not None and not g.notes
 
 
 @pytest.mark.parametrize("mode", ["L", "CMYK", "P", "RGBA", "I;16"])

@@ -7,6 +7,11 @@
   anti-aliased edge is a mix alpha F + (1 - alpha) B), and its colour is unmixed from B.
   The background becomes one static, opaque, canvas-sized layer, completed under the
   character by ``fill.pull_push``.
+- An opaque image whose border is a smooth gradient (a linear or vignette-like colour
+  field: B(x, y) quadratic in the canvas position, fitted to the border by least squares
+  and refitted without the border pixels it misses most, where the character reaches
+  the border):
+  the same, with B(x, y) in place of one colour.
 - Any other opaque image: no background can be told apart classically; everything is
   the character and a note says so (a learned decomposer may still find one).
 
@@ -32,6 +37,7 @@ BG_DISTANCE = 16.0
 EDGE_DISTANCE = 96.0
 UNIFORM_BORDER = 0.6  # share of border pixels within BG_DISTANCE of B for "one colour"
 EDGE_PX = 2
+FIT_ROUNDS = 3  # least-squares fits of the gradient, each without the border pixels the last missed most
 
 
 @dataclass
@@ -53,12 +59,11 @@ def gate(image: np.ndarray, background_mask: np.ndarray | None = None) -> GateRe
         return GateResult(alpha, rgb.copy(), None)
     if background_mask is not None:
         return _split(rgb, background_mask.astype(bool), None)
-    border = np.concatenate([rgb[0], rgb[-1], rgb[:, 0], rgb[:, -1]]).astype(np.float64)
-    b = np.median(border, axis=0)
-    if (np.linalg.norm(border - b, axis=1) <= BG_DISTANCE).mean() < UNIFORM_BORDER:
+    b = _background_model(rgb)
+    if b is None:
         return GateResult(alpha, rgb.copy(), None, [
-            "the background is not one colour: it is kept as part of the character"])
-    dist = np.linalg.norm(rgb.astype(np.float64) - b, axis=2)
+            "the background is neither one colour nor a smooth gradient: it is kept as part of the character"])
+    dist = np.linalg.norm(rgb.astype(np.float64) - b, axis=-1)
     near = (dist <= BG_DISTANCE).astype(np.uint8)
     _, labels = cv2.connectedComponents(near, connectivity=4)
     edge_labels = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
@@ -67,6 +72,35 @@ def gate(image: np.ndarray, background_mask: np.ndarray | None = None) -> GateRe
         return GateResult(np.zeros_like(alpha), rgb.copy(), None,
                           ["the image is a single colour: no character found"])
     return _split(rgb, bg, (b, dist))
+
+
+def _background_model(rgb: np.ndarray) -> np.ndarray | None:
+    """The border's background colour: (3,) when the border is one colour, else
+    (H, W, 3) when it is a smooth gradient, else None."""
+    h, w = rgb.shape[:2]
+    ys = np.r_[np.zeros(w), np.full(w, h - 1), np.arange(h), np.arange(h)]
+    xs = np.r_[np.arange(w), np.arange(w), np.zeros(h), np.full(h, w - 1)]
+    border = rgb[ys.astype(int), xs.astype(int)].astype(np.float64)
+    b = np.median(border, axis=0)
+    if (np.linalg.norm(border - b, axis=1) <= BG_DISTANCE).mean() >= UNIFORM_BORDER:
+        return b
+    def basis(y, x):
+        u, v = 2 * x / max(w - 1, 1) - 1, 2 * y / max(h - 1, 1) - 1  # canvas position in [-1, 1]
+        return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
+    a = basis(ys, xs)
+    keep = np.ones(len(border), bool)
+    for _ in range(FIT_ROUNDS):
+        coef, *_ = np.linalg.lstsq(a[keep], border[keep], rcond=None)
+        miss = np.linalg.norm(a @ coef - border, axis=1)
+        keep = miss <= max(BG_DISTANCE, np.quantile(miss, UNIFORM_BORDER))
+    if (miss <= BG_DISTANCE).mean() < UNIFORM_BORDER:
+        return None
+    # term by term over broadcast rows and columns: the (H, W, 6) basis would be 800 MB
+    # at the size limit
+    c = coef.astype(np.float32)
+    u = basis(np.zeros(w), np.arange(w))[:, 1].astype(np.float32)[None, :, None]
+    v = basis(np.arange(h), np.zeros(h))[:, 2].astype(np.float32)[:, None, None]
+    return c[0] + c[1] * u + c[2] * v + c[3] * u * u + c[4] * u * v + c[5] * v * v
 
 
 def _split(rgb: np.ndarray, bg: np.ndarray, colour_model) -> GateResult:
@@ -78,7 +112,8 @@ def _split(rgb: np.ndarray, bg: np.ndarray, colour_model) -> GateResult:
         rim = ring & ~bg
         a = np.clip(dist[rim] / EDGE_DISTANCE, 1.0 / 255.0, 1.0)
         alpha[rim] = a
-        colour[rim] = np.clip(b + (colour[rim] - b) / a[:, None], 0, 255)
+        b_rim = b if b.ndim == 1 else b[rim]
+        colour[rim] = np.clip(b_rim + (colour[rim] - b_rim) / a[:, None], 0, 255)
     background = np.empty(rgb.shape[:2] + (4,), np.uint8)
     background[..., :3] = np.round(pull_push(rgb.astype(np.float64), bg)).clip(0, 255)
     background[..., 3] = 255
