@@ -118,10 +118,13 @@ def main() -> int:
     animated = animate_rig(rig, ckpt, static)
     with tempfile.TemporaryDirectory() as d:
         phases["write bundle"] = median_time(lambda: save(animated, Path(d) / "x.bunraku", overwrite=True), a.reps, warmup=0)
-    total = (phases["mesh construction"] + phases["appearance features"]
-             + phases[f"{len(passes)} forward passes (shipped, fp32)"] + phases["write bundle"])
-    total_bf16 = total - phases[f"{len(passes)} forward passes (shipped, fp32)"] + phases[
-        f"{len(passes)} forward passes (shipped, bf16)"]
+    # The shipped model has no appearance term (``animate_rig`` runs no encoder for it);
+    # the paper-size model below has one.
+    app = phases["appearance features"] if ckpt.model.cfg.appearance else 0.0
+    rest = phases["mesh construction"] + phases["write bundle"]
+    n = len(passes)
+    total = rest + app + phases[f"{n} forward passes (shipped, fp32)"]
+    total_bf16 = rest + app + phases[f"{n} forward passes (shipped, bf16)"]
 
     # The paper's 5.1 M architecture (untrained; EfficientNet width for φ) on the same tokens.
     big = KeyposeTransformer(ModelConfig(vocab_size=len(ckpt.vocab), appearance_dim=enc.dim)).eval()
@@ -130,11 +133,17 @@ def main() -> int:
     phases[f"{len(passes)} forward passes (5.1 M paper size, bf16)"] = median_time(
         lambda: predict_passes(big, ckpt.vocab, char, passes, bf16=True), a.reps, warmup=0)
 
+    big_total = rest + phases["appearance features"] + phases[f"{n} forward passes (5.1 M paper size, fp32)"]
+    big_bf16 = rest + phases["appearance features"] + phases[f"{n} forward passes (5.1 M paper size, bf16)"]
+
     print("\n| phase | seconds |\n|---|---|")
     for k, v in phases.items():
-        print(f"| {k} | {v:.3f} |")
+        unused = k == "appearance features" and not ckpt.model.cfg.appearance
+        print(f"| {k}{' (paper-size model only: the shipped one has no appearance term)' if unused else ''} | {v:.3f} |")
     print(f"| **total, shipped model, fp32** | **{total:.3f}** |")
     print(f"| **total, shipped model, bf16** | **{total_bf16:.3f}** |")
+    print(f"| total, 5.1 M paper size, fp32 | {big_total:.3f} |")
+    print(f"| total, 5.1 M paper size, bf16 | {big_bf16:.3f} |")
     print(f"\ntarget <= {TARGET_S:.1f} s: fp32 total is {total / TARGET_S:.2f}x the target, "
           f"bf16 {total_bf16 / TARGET_S:.2f}x; the paper's A800 total for its 19-layer character: "
           f"{PAPER_GPU_TOTAL_S} s (ratio to ours fp32 {total / PAPER_GPU_TOTAL_S:.2f}).")
