@@ -84,10 +84,11 @@ def _background_model(rgb: np.ndarray) -> np.ndarray | None:
     b = np.median(border, axis=0)
     if (np.linalg.norm(border - b, axis=1) <= BG_DISTANCE).mean() >= UNIFORM_BORDER:
         return b
-    def basis(y, x):
-        u, v = 2 * x / max(w - 1, 1) - 1, 2 * y / max(h - 1, 1) - 1  # canvas position in [-1, 1]
-        return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
-    a = basis(ys, xs)
+    def unit(i, n):  # pixel index -> canvas position in [-1, 1]
+        return 2 * i / max(n - 1, 1) - 1
+
+    u, v = unit(xs, w), unit(ys, h)
+    a = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
     keep = np.ones(len(border), bool)
     for _ in range(FIT_ROUNDS):
         coef, *_ = np.linalg.lstsq(a[keep], border[keep], rcond=None)
@@ -98,8 +99,8 @@ def _background_model(rgb: np.ndarray) -> np.ndarray | None:
     # term by term over broadcast rows and columns: the (H, W, 6) basis would be 800 MB
     # at the size limit
     c = coef.astype(np.float32)
-    u = basis(np.zeros(w), np.arange(w))[:, 1].astype(np.float32)[None, :, None]
-    v = basis(np.arange(h), np.zeros(h))[:, 2].astype(np.float32)[:, None, None]
+    u = unit(np.arange(w), w).astype(np.float32)[None, :, None]
+    v = unit(np.arange(h), h).astype(np.float32)[:, None, None]
     return c[0] + c[1] * u + c[2] * v + c[3] * u * u + c[4] * u * v + c[5] * v * v
 
 

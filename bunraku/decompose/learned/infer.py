@@ -170,12 +170,11 @@ class LearnedDecomposer(Decomposer):
         fronts.reverse()
         below = np.zeros((h, w), bool)
         colour = g.colour.astype(np.float64)
-        colour_u8 = g.colour.astype(np.uint8)
         for (name, visible), in_front in zip(parts, fronts):
             ext = visible.copy()
             if self.complete and in_front.any():
                 k = 2 * EXTEND_PX + 1
-                ext |= self._continuation(colour_u8, visible, in_front)
+                ext |= self._continuation(g.colour, visible, in_front)
                 ext |= (cv2.dilate(visible.astype(np.uint8), np.ones((k, k), np.uint8)) > 0) & in_front
             ext &= visible | (g.alpha >= 1.0)
             alpha = np.where(visible, g.alpha, np.where(ext, 1.0, 0.0))
