@@ -221,3 +221,47 @@ def test_efficientnet_encoder_loads_and_caches(tmp_path):
     assert len(list((tmp_path / "feats").glob("*.npy"))) == 2
     again = FeatureCache(enc, tmp_path / "feats").features([other])
     np.testing.assert_array_equal(again[0], f[1])
+
+
+def test_group_position_tells_the_upper_lid_from_the_lower():
+    from bunraku.animate.model import group_position
+    from bunraku.rig.taxonomy import SUBCLASS_IDS
+
+    lash_l, iris_l, lash_r, lips = (SUBCLASS_IDS.index(s) for s in
+                                    ("eyes/lash_l", "eyes/iris_l", "eyes/lash_r", "mouth/lips"))
+    # one character: an upper and a lower lash and an iris of the left eye, a right
+    # eye's lash far away, and a padding token
+    v = torch.tensor([[[0.30, -0.50], [0.40, -0.50],   # upper lash
+                       [0.30, -0.30], [0.40, -0.30],   # lower lash
+                       [0.35, -0.40],                  # iris
+                       [-0.40, -0.45],                 # right lash
+                       [9.0, 9.0]]])                   # padding
+    cls = torch.tensor([[lash_l] * 4 + [iris_l, lash_r, 0]])
+    valid = torch.tensor([[True] * 6 + [False]])
+    rel = group_position(v, valid, cls)
+    assert (rel[0, :2, 1] < -0.8).all() and (rel[0, 2:4, 1] > 0.8).all()
+    assert abs(rel[0, 4, 1]) < 1e-6 and abs(rel[0, 4, 0]) < 1e-6  # the iris is the eye's centre
+    assert torch.equal(rel[0, 6], torch.zeros(2))  # padding reads as 0
+    assert torch.allclose(rel[0, 5], torch.zeros(2))  # alone in its group: its own centre
+    # the same eye elsewhere on the canvas, at half the size, in a batch beside the first
+    # (and with a mouth that is no part of the eye): the same places in the eye
+    v2 = torch.cat([v[:, :6] * 0.5 + torch.tensor([0.2, 0.4]), torch.tensor([[[0.0, 0.5]]])], dim=1)
+    cls2 = torch.tensor([[lash_l] * 4 + [iris_l, lash_r, lips]])
+    both = group_position(torch.cat([v, v2]), torch.cat([valid, torch.ones(1, 7, dtype=torch.bool)]),
+                          torch.cat([cls, cls2]))
+    torch.testing.assert_close(both[0], rel[0])
+    # about the same places (the box's padding is in frame units, so at half the size the
+    # edges read a little nearer the centre)
+    assert torch.equal(torch.sign(both[1, :4]), torch.sign(rel[0, :4]))
+    torch.testing.assert_close(both[1, :5], rel[0, :5], atol=0.15, rtol=0)
+
+
+def test_group_position_switch():
+    args = _inputs([3, 4])
+    cls = torch.tensor([[0, 5]])
+    m = KeyposeTransformer(dataclasses.replace(TINY, group_freqs=2)).eval()
+    with torch.no_grad():
+        assert m(*args, cls)[0].shape == (1, 7, 2)
+        with pytest.raises(ValueError, match="layer_class"):
+            m(*args)
+    assert KeyposeTransformer(TINY).cfg.group_freqs == -1  # off unless asked for

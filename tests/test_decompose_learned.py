@@ -223,3 +223,17 @@ def test_no_layer_continues_under_the_soft_silhouette():
     flat = np.round(image[..., :3] * a + 255 * (1 - a)).astype(int)
     rim = (image[..., 3] > 0) & (image[..., 3] < 255)
     assert np.abs(composite(stack).astype(int) - flat).max(-1)[rim].max() <= 1
+
+
+
+def test_paired_parts_take_their_side_from_their_position():
+    # both irises labelled the character's right, as the network often does: the one on
+    # the viewer's right is the character's left
+    image, labels, _ = _scene()
+    right_eye = _disk(40, 30, 4)
+    image[right_eye] = (30, 60, 200, 255)
+    labels[right_eye] = IRIS
+    stack = FixedSegmentation(labels, complete=False).decompose(image)
+    irises = {l.cls: l.box[0] for l in stack.layers if l.cls.startswith("eyes/iris")}
+    assert set(irises) == {"eyes/iris_l", "eyes/iris_r"}
+    assert irises["eyes/iris_r"] < 32 < irises["eyes/iris_l"]

@@ -49,7 +49,9 @@ class ModelConfig:
     ``class_dim`` width of the taxonomy-subclass embedding (0 = none, the paper's token);
     ``motion_prior`` adds the layer's class-mean prior displacement
     (``bunraku.animate.prior``) to the token (off in the paper's token);
-    ``appearance=False`` drops the ``W_a·φ`` term (no encoder runs at inference)."""
+    ``appearance=False`` drops the ``W_a·φ`` term (no encoder runs at inference);
+    ``group_freqs >= 0`` adds γ_m of the vertex position relative to its part group's
+    box (``group_position``), m = ``group_freqs`` (-1 = off, the paper's token)."""
 
     vocab_size: int = 8
     d_model: int = 256
@@ -67,6 +69,7 @@ class ModelConfig:
     class_dim: int = 0
     motion_prior: bool = False
     appearance: bool = True
+    group_freqs: int = -1
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -86,6 +89,41 @@ def fourier(x: torch.Tensor, m: int) -> torch.Tensor:
     freqs = (2.0 ** torch.arange(m, device=x.device, dtype=x.dtype)) * math.pi
     ang = x[..., :, None] * freqs  # (..., c, m)
     return torch.cat([x, torch.sin(ang).flatten(-2), torch.cos(ang).flatten(-2)], dim=-1)
+
+
+def _group_table() -> tuple[torch.Tensor, int]:
+    """Subclass index -> part group index: the class, with the side for paired subclasses
+    (eyes/iris_l, eyes/lash_l, eyes/brow_l -> eyes, left; mouth/lips, mouth/inner ->
+    mouth)."""
+    names = []
+    for s in SUBCLASS_IDS:
+        cls, sub = s.split("/")
+        names.append(cls + (sub[-2:] if sub[-2:] in ("_l", "_r") else ""))
+    uniq = sorted(set(names))
+    return torch.tensor([uniq.index(n) for n in names]), len(uniq)
+
+
+GROUP_OF_SUBCLASS, N_GROUPS = _group_table()
+GROUP_PAD = 0.01  # shared-frame units added to a group box's half extent
+
+
+def group_position(vertices: torch.Tensor, valid: torch.Tensor, token_class: torch.Tensor) -> torch.Tensor:
+    """(B, T, 2): each vertex's position in the box of all valid vertices of its part
+    group (``GROUP_OF_SUBCLASS``) in its character, -1 .. 1 across the box (shared frame
+    in, box units out). The upper and the lower eyelid, or lip, are told apart by where
+    they lie in the eye or the mouth, which their absolute canvas position cannot say
+    across characters."""
+    b, t, _ = vertices.shape
+    g = GROUP_OF_SUBCLASS.to(vertices.device)[token_class.clamp(min=0)]
+    idx = g[:, :, None].expand(b, t, 2)
+    big = torch.finfo(vertices.dtype).max
+    lo = torch.full((b, N_GROUPS, 2), big, dtype=vertices.dtype, device=vertices.device)
+    hi = torch.full_like(lo, -big)
+    lo = lo.scatter_reduce(1, idx, torch.where(valid[:, :, None], vertices, big), "amin")
+    hi = hi.scatter_reduce(1, idx, torch.where(valid[:, :, None], vertices, -big), "amax")
+    lo_t, hi_t = torch.gather(lo, 1, idx), torch.gather(hi, 1, idx)
+    centre, half = (lo_t + hi_t) / 2, (hi_t - lo_t) / 2 + GROUP_PAD
+    return torch.where(valid[:, :, None], (vertices - centre) / half, torch.zeros_like(vertices))
 
 
 def layer_slot(layer_index: torch.Tensor, n_layers: torch.Tensor, slots: int) -> torch.Tensor:
@@ -134,7 +172,8 @@ class KeyposeTransformer(nn.Module):
         self.cfg = cfg
         d = cfg.d_model
         geo = (2 * (1 + 2 * cfg.pos_freqs) + cfg.par_dim + (1 + 2 * cfg.key_freqs) + cfg.lay_dim
-               + cfg.class_dim + (2 if cfg.motion_prior else 0))
+               + cfg.class_dim + (2 if cfg.motion_prior else 0)
+               + (2 * (1 + 2 * cfg.group_freqs) if cfg.group_freqs >= 0 else 0))
         self.e_par = nn.Embedding(cfg.vocab_size, cfg.par_dim)
         self.e_lay = nn.Embedding(cfg.layer_slots, cfg.lay_dim)
         self.e_cls = nn.Embedding(len(SUBCLASS_IDS), cfg.class_dim) if cfg.class_dim else None
@@ -189,6 +228,11 @@ class KeyposeTransformer(nn.Module):
             if layer_class is None:
                 raise ValueError("this model embeds layer classes: pass layer_class")
             parts.append(self.e_cls(torch.gather(layer_class, 1, tl)))
+        if self.cfg.group_freqs >= 0:
+            if layer_class is None:
+                raise ValueError("this model places vertices in their part groups: pass layer_class")
+            rel = group_position(vertices, valid, torch.gather(layer_class, 1, tl))
+            parts.append(fourier(rel, self.cfg.group_freqs))
         if self.cfg.motion_prior:
             if layer_prior is None:
                 raise ValueError("this model takes a motion prior: pass layer_prior")

@@ -4,12 +4,14 @@
    static layer.
 2. Segment: the character's square alpha box at the network's input size; logits
    upsampled (bilinear) back to canvas pixels; argmax over the 32 subclasses.
-3. Clean and split: connected components of each subclass smaller than
+3. Clean, sides and split: connected components of each subclass smaller than
    ``MIN_AREA`` of the character (or ``MIN_PX``) take the label of the nearest kept
    pixel; every component of at least ``SPLIT_AREA`` of the character is a layer of its
    own (the smaller ones join the nearest of them), except for unpaired detachable parts
    (``SPLIT_BY_SIDE``: tails, ornaments, accessories), whose components, however small,
-   split into a left and a right layer about the character's centre.
+   split into a left and a right layer about the character's centre. Before the
+   split, paired subclasses (eyes, brows, ears, side hair, arms, hands, legs) get their
+   side from their position (``_sides``), not from the network.
 4. Order: by the subclass's mean draw position in the training rigs (``meta
    ["draw_order"]``), ties by x; then a part mostly enclosed by another is moved in
    front of it (``enclosed_in_front``).
@@ -131,6 +133,37 @@ class LearnedDecomposer(Decomposer):
         out[~char] = -1
         return out
 
+    def _sides(self, labels: np.ndarray) -> np.ndarray:
+        """``labels`` with every paired subclass's side (``_l`` / ``_r``) set by position:
+        each connected piece of the pair is the character's left if its centre lies right
+        of the face's centre (head parts) or the torso's (arms, legs), as seen. The
+        network often gives both eyes one side; Stage 2 then blinks both with one
+        parameter and neither with the other."""
+        char = labels >= 0
+        idx = {n: i for i, n in enumerate(self.labels)}
+
+        def centre_x(names: tuple[str, ...]) -> float:
+            m = np.isin(labels, [idx[n] for n in names if n in idx])
+            return float(np.nonzero(m if m.sum() >= MIN_PX else char)[1].mean())
+
+        head = centre_x(("face/skin",))
+        body = centre_x(("torso/body", "torso/garment", "torso/neck", "lower_body/skirt"))
+        out = labels.copy()
+        for left_name in self.labels:
+            right_name = left_name[:-2] + "_r"
+            if not left_name.endswith("_l") or right_name not in idx:
+                continue
+            li, ri = idx[left_name], idx[right_name]
+            pair = (labels == li) | (labels == ri)
+            comp, n = ndimage.label(pair, structure=np.ones((3, 3)))
+            if n == 0:
+                continue
+            cx = head if left_name.split("/")[0] in ("hair", "face", "eyes") else body
+            centres = ndimage.center_of_mass(pair, comp, range(1, n + 1))
+            is_left = np.array([False] + [x >= cx for _, x in centres])
+            out[pair] = np.where(is_left[comp[pair]], li, ri)
+        return out
+
     def _split(self, labels: np.ndarray) -> list[tuple[str, np.ndarray]]:
         char = labels >= 0
         cx = np.nonzero(char)[1].mean()
@@ -158,7 +191,7 @@ class LearnedDecomposer(Decomposer):
         g = gate(image)
         if not (g.alpha > 0).any():
             raise UserError("image: no character found (fully transparent or one colour)")
-        labels = self._clean(self.segment(g.colour, g.alpha))
+        labels = self._sides(self._clean(self.segment(g.colour, g.alpha)))
         parts = self._split(labels)
         layers = [l for l in [background_layer(g)] if l is not None]
         masks = [m for _, m in parts]
