@@ -225,7 +225,6 @@ def test_no_layer_continues_under_the_soft_silhouette():
     assert np.abs(composite(stack).astype(int) - flat).max(-1)[rim].max() <= 1
 
 
-
 def test_paired_parts_take_their_side_from_their_position():
     # both irises labelled the character's right, as the network often does: the one on
     # the viewer's right is the character's left

@@ -49,6 +49,7 @@ from bunraku.decompose.learned.weights import WEIGHTS_NAME, load_weights
 from bunraku.decompose.single import background_layer, rgba_of
 from bunraku.decompose.stack import LayerStack, StackLayer
 from bunraku.errors import UserError
+from bunraku.rig.taxonomy import mirror_subclass
 
 MIN_AREA = 0.002
 MIN_PX = 24
@@ -150,18 +151,14 @@ class LearnedDecomposer(Decomposer):
         body = centre_x(("torso/body", "torso/garment", "torso/neck", "lower_body/skirt"))
         out = labels.copy()
         for left_name in self.labels:
-            right_name = left_name[:-2] + "_r"
+            right_name = mirror_subclass(left_name)
             if not left_name.endswith("_l") or right_name not in idx:
                 continue
             li, ri = idx[left_name], idx[right_name]
             pair = (labels == li) | (labels == ri)
             comp, n = ndimage.label(pair, structure=np.ones((3, 3)))
-            if n == 0:
-                continue
             cx = head if left_name.split("/")[0] in ("hair", "face", "eyes") else body
-            centres = ndimage.center_of_mass(pair, comp, range(1, n + 1))
-            is_left = np.array([False] + [x >= cx for _, x in centres])
-            out[pair] = np.where(is_left[comp[pair]], li, ri)
+            out[pair] = np.where(_left_pieces(pair, comp, n, cx)[pair], li, ri)
         return out
 
     def _split(self, labels: np.ndarray) -> list[tuple[str, np.ndarray]]:
@@ -174,9 +171,7 @@ class LearnedDecomposer(Decomposer):
             mask = labels == c
             comp, n = ndimage.label(mask, structure=np.ones((3, 3)))
             if sub in SPLIT_BY_SIDE:
-                centres = ndimage.center_of_mass(mask, comp, range(1, n + 1))
-                # character's left is on the viewer's right
-                left = np.isin(comp, [i + 1 for i, (_, x) in enumerate(centres) if x >= cx])
+                left = _left_pieces(mask, comp, n, cx)
                 right = mask & ~left
                 parts += [(f"{sub} L", left)] if left.any() else []
                 parts += [(f"{sub} R", right)] if right.any() else []
@@ -262,6 +257,16 @@ def enclosed_in_front(parts: list[tuple[str, np.ndarray]]) -> list[tuple[str, np
         if not moved:
             break
     return [parts[i] for i in order]
+
+
+def _left_pieces(mask: np.ndarray, comp: np.ndarray, n: int, cx: float) -> np.ndarray:
+    """(H, W) bool: the pieces of ``mask`` (``comp``: its ``n`` labelled components) that
+    are the character's left, those whose centre lies at or right of canvas column ``cx``
+    (the character's left is on the viewer's right)."""
+    if n == 0:
+        return np.zeros(mask.shape, bool)
+    centres = ndimage.center_of_mass(mask, comp, range(1, n + 1))
+    return np.isin(comp, [i + 1 for i, (_, x) in enumerate(centres) if x >= cx])
 
 
 def _components(comp: np.ndarray, min_px: int) -> list[np.ndarray]:
