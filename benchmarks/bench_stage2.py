@@ -28,6 +28,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from _util import median_time  # noqa: E402
 
+from bunraku.train.eval import MOVE_GATE  # noqa: E402
+
 TARGET_S = 1.0
 PAPER_GPU_TOTAL_S = 1.39
 
@@ -153,13 +155,18 @@ def main() -> int:
         b16 = predict_passes(model, ckpt.vocab, char, passes, bf16=True)
         scale = max(float(np.abs(x).max()) for x in f32)
         gap = max(float(np.abs(x - y).max()) for x, y in zip(f32, b16))
-        cos = []
+        cos, cos_moving = [], []
         for x, y in zip(f32, b16):
             n = np.linalg.norm(x, axis=1) * np.linalg.norm(y, axis=1)
+            c = (x * y).sum(1) / np.maximum(n, 1e-30)
             ok = n > 0
-            cos.append(float(((x * y).sum(1)[ok] / n[ok]).min()) if ok.any() else 1.0)
+            # The metric's moving vertices: a near-still vertex's direction is rounding noise.
+            moving = ok & (np.linalg.norm(x, axis=1) > MOVE_GATE)
+            cos.append(float(c[ok].min()) if ok.any() else 1.0)
+            cos_moving.append(float(c[moving].min()) if moving.any() else 1.0)
         print(f"bf16 vs fp32 ({name}): max |Δ| {gap:.2e} frame units = {gap / scale:.2%} of the largest "
-              f"predicted offset; worst per-vertex direction cosine {min(cos):.4f}")
+              f"predicted offset; worst per-vertex direction cosine {min(cos):.4f} over every vertex, "
+              f"{min(cos_moving):.4f} over those it moves by more than the metric's gate ({MOVE_GATE} frame units)")
 
     if not a.no_memory:
         print("\npeak activation memory of one forward, 5.1 M model, fp32, SDPA (resident growth):")

@@ -94,6 +94,11 @@ def test_pack_train_eval_end_to_end(tmp_path, example_paths, capsys):
     assert main(["train", "--pack", str(pack), "-o", str(ck), "--d-model", "32", "--blocks", "1",
                  "--epochs", "1", "--max-vertices", "8", "--max-tokens", "200"]) == 0
     assert (ck / "MODEL_CARD.md").is_file() and load(ck).model.cfg.d_model == 32
+    ens = tmp_path / "ens"
+    assert main(["train", "--pack", str(pack), "-o", str(ens), "--d-model", "32", "--blocks", "0",
+                 "--epochs", "1", "--max-vertices", "8", "--max-tokens", "200", "--members", "2", "--seed", "5"]) == 0
+    assert len(load(ens).model.members) == 2 and (ens / "train_log_member1.csv").is_file()
+    assert "an ensemble of 2 such models, trained alike from seeds 5, 6" in (ens / "MODEL_CARD.md").read_text()
     group = manifest["characters"][0]["group"]
     capsys.readouterr()
     for bad, says in ((["--exclude", "nosuchgroup"], "no character of group nosuchgroup"),

@@ -10,7 +10,7 @@ import torch
 
 from bunraku.animate.checkpoint import load, save, warm_start
 from bunraku.animate.model import (
-    AMPLITUDE_FLOOR, KeyposeTransformer, ModelConfig, count_parameters, displacement,
+    AMPLITUDE_FLOOR, KeyposeEnsemble, KeyposeTransformer, ModelConfig, count_parameters, displacement,
     layer_slot, stage2_loss,
 )
 from bunraku.errors import UserError
@@ -200,6 +200,34 @@ def test_warm_start_copies_the_shared_rows_by_name(tmp_path):
     assert shared == list(VOCAB_8)
     torch.testing.assert_close(big.e_par.weight[:8], small.e_par.weight)
     torch.testing.assert_close(big.blocks[0].qkv.weight, small.blocks[0].qkv.weight)
+
+
+def test_ensemble_predicts_the_members_mean_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(TINY, vocab_size=8)
+    ens = KeyposeEnsemble(cfg, 3).eval()
+    args = _inputs([3, 4])
+    with torch.no_grad():
+        u, s = ens(*args)
+        mean = torch.stack([displacement(*m(*args)) for m in ens.members]).mean(0)
+        assert u.abs().max() <= 1.0 + 1e-6
+        torch.testing.assert_close(displacement(u, s), mean)
+        assert not torch.allclose(displacement(*ens.members[0](*args)), mean)
+    assert count_parameters(ens) == 3 * count_parameters(ens.members[0])
+    save(tmp_path / "e", ens, list(VOCAB_8), "x")
+    ck = load(tmp_path / "e")
+    assert isinstance(ck.model, KeyposeEnsemble) and len(ck.model.members) == 3
+    with torch.no_grad():
+        torch.testing.assert_close(displacement(*ck.model(*args)), mean)
+    with pytest.raises(UserError, match="warm-start from a single model"):
+        warm_start(KeyposeTransformer(cfg), list(VOCAB_8), ck)
+    # The record's member count must match the weights, like every other field.
+    import json
+
+    arch = tmp_path / "e" / "architecture.json"
+    arch.write_text(json.dumps({**json.loads(arch.read_text()), "members": 2}))
+    with pytest.raises(UserError, match="unused weights .'members.2"):
+        load(tmp_path / "e")
 
 
 def test_efficientnet_encoder_loads_and_caches(tmp_path):

@@ -145,6 +145,34 @@ def test_example_records_are_the_13_passes(example_char):
     assert len(keys) == 13 and {p for p, _ in keys} == set(VOCAB_8)
 
 
+def test_records_are_measured_from_the_neutral_pose(samples_dir):
+    """izumi is drawn with its head and body turned (default ParamAngleX = -30,
+    ParamBodyAngleX = -10): measured from there, every key of its head turn moved right.
+    From the neutral pose the turn goes left at negative keys and right at positive
+    ones, and the character's rest geometry is that neutral pose."""
+    from bunraku.corpus import find_models, load_source
+    from bunraku.corpus.convert import to_rig
+    from bunraku.rig.pose import pose
+    from bunraku.train.dataset import neutral_values, rig_records
+
+    (model,) = find_models(samples_dir / "izumi")
+    rig, _ = to_rig(load_source(model), max_size=256)
+    defaults = {p.id: p.default for p in rig.parameters}
+    assert defaults["ParamAngleX"] == -30 and defaults["ParamBodyAngleX"] == -10
+    neutral = neutral_values(rig)
+    assert neutral["ParamAngleX"] == 0 and neutral["ParamBodyAngleX"] == 0
+    assert neutral["ParamEyeLOpen"] == defaults["ParamEyeLOpen"] == 1
+    recs = [r for r in rig_records(rig, ["ParamAngleX", "ParamBodyAngleX"])]
+    assert {(r.param, r.q) for r in recs} >= {("ParamAngleX", -30.0), ("ParamAngleX", 30.0),
+                                              ("ParamBodyAngleX", -10.0), ("ParamBodyAngleX", 10.0)}
+    for r in recs:
+        moving = np.linalg.norm(r.offsets, axis=1) > MOVE_GATE
+        assert np.sign(r.offsets[moving, 0].mean()) == np.sign(r.q), (r.param, r.q)
+    c = character_from_rig(rig, "izumi", np.zeros((len(rig.layers), 4), np.float32))
+    assert np.allclose(c.vertices, np.concatenate(pose(rig, neutral).vertices), atol=1e-6)
+    assert not np.allclose(c.vertices, np.concatenate([l.mesh.vertices for l in rig.layers]), atol=1e-3)
+
+
 def test_training_learns_resumes_and_logs(tmp_path, example_char):
     cfg = ModelConfig(d_model=32, n_blocks=1, appearance_dim=8)
     tc = TrainConfig(epochs=2, batch=4, lr=3e-3, seed=0, max_vertices=12, max_layers=10, max_tokens=100)

@@ -2,7 +2,8 @@
 
 - ``model.safetensors``: the trained weights (no optimiser state),
 - ``vocab.json``: the parameter vocabulary, a list whose order is the embedding index,
-- ``architecture.json``: ``{"model": ModelConfig fields, "encoder": spec, ...}``,
+- ``architecture.json``: ``{"model": ModelConfig fields, "encoder": spec, ...}``, with
+  ``"members": K`` for an ensemble of K models of that config (``KeyposeEnsemble``),
 - ``prior.json``: the fitted motion prior, for a model that takes one
   (``ModelConfig.motion_prior``; ``bunraku.animate.prior``),
 - ``MODEL_CARD.md``: per-parameter quality, training data and licence categories, and the
@@ -27,7 +28,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from bunraku.animate.model import KeyposeTransformer, ModelConfig
+from bunraku.animate.model import KeyposeEnsemble, KeyposeTransformer, ModelConfig
 from bunraku.animate.prior import MotionPrior
 from bunraku.errors import UserError
 
@@ -43,7 +44,7 @@ DEFAULT_DIR = Path(__file__).resolve().parent / "weights"
 
 @dataclass
 class Checkpoint:
-    model: KeyposeTransformer
+    model: KeyposeTransformer | KeyposeEnsemble
     vocab: list[str]
     encoder: str
     record: dict  # the full architecture.json (model, encoder, training provenance)
@@ -52,7 +53,7 @@ class Checkpoint:
 
 def save(
     path: Path | str,
-    model: KeyposeTransformer,
+    model: KeyposeTransformer | KeyposeEnsemble,
     vocab: list[str],
     encoder: str,
     extra: dict | None = None,
@@ -72,6 +73,8 @@ def save(
         save_file(tensors, str(tmp / WEIGHTS))
         (tmp / VOCAB).write_text(json.dumps(list(vocab), indent=1) + "\n")
         record = {"model": model.cfg.to_dict(), "encoder": encoder, **(extra or {})}
+        if isinstance(model, KeyposeEnsemble):
+            record["members"] = len(model.members)
         (tmp / ARCH).write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
         if card is not None:
             (tmp / CARD).write_text(card)
@@ -98,6 +101,7 @@ def load(path: Path | str | None = None, device: str | torch.device = "cpu") -> 
         record = json.loads((path / ARCH).read_text())
         vocab = json.loads((path / VOCAB).read_text())
         cfg = ModelConfig.from_dict(record["model"])
+        members = int(record.get("members", 1))
     except (ValueError, KeyError, TypeError) as e:
         raise UserError(f"{path / ARCH}: unreadable architecture record ({e})") from None
     if not isinstance(vocab, list) or len(vocab) != cfg.vocab_size:
@@ -106,7 +110,9 @@ def load(path: Path | str | None = None, device: str | torch.device = "cpu") -> 
         tensors = load_file(str(path / WEIGHTS))
     except (SafetensorError, OSError) as e:
         raise UserError(f"{path / WEIGHTS}: unreadable weights ({e})") from None
-    model = KeyposeTransformer(cfg)
+    if members < 1:
+        raise UserError(f"{path / ARCH}: members is {members}, not a positive count")
+    model = KeyposeTransformer(cfg) if members == 1 else KeyposeEnsemble(cfg, members)
     expected = model.state_dict()
     unused = sorted(set(tensors) - set(expected))
     missing = sorted(set(expected) - set(tensors))
@@ -141,6 +147,9 @@ def warm_start(model: KeyposeTransformer, vocab: list[str], source: Checkpoint) 
     """Copy every weight of ``source`` into ``model`` where the shapes agree, and the
     parameter-embedding rows by parameter *name* (the 24-parameter model warm-starts the
     8 shared rows). Returns the names whose rows were copied."""
+    if isinstance(source.model, KeyposeEnsemble):
+        raise UserError(f"{source.path}: an ensemble of {len(source.model.members)} models; "
+                        "warm-start from a single model")
     src = source.model.state_dict()
     dst = model.state_dict()
     for k, v in src.items():

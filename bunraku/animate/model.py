@@ -256,6 +256,27 @@ def displacement(u: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
     return u * torch.exp(s)[..., None]
 
 
+class KeyposeEnsemble(nn.Module):
+    """``members`` KeyposeTransformers of one config, trained alike from different seeds
+    (``bunraku.train.loop.train_ensemble``); its Δv is the members' mean Δv. ``forward``
+    takes the member inputs and returns that mean as (u, s) with ``displacement(u, s)``
+    equal to it (s: the log of its larger |component|), so every consumer of one model
+    takes an ensemble unchanged. The members share one motion prior (``prior``)."""
+
+    def __init__(self, cfg: ModelConfig, members: int):
+        super().__init__()
+        if members < 2:
+            raise ValueError("an ensemble needs at least 2 members")
+        self.cfg = cfg
+        self.members = nn.ModuleList(KeyposeTransformer(cfg) for _ in range(members))
+        self.prior = None
+
+    def forward(self, *inputs, **kw) -> tuple[torch.Tensor, torch.Tensor]:
+        d = torch.stack([displacement(*m(*inputs, **kw)) for m in self.members]).mean(0)
+        s = torch.log(d.abs().amax(-1).clamp_min(1e-12))
+        return d / torch.exp(s)[..., None], s
+
+
 #: Floor on a layer's peak amplitude a_i (frame units) before the log in the loss, so a
 #: layer the artist leaves still has a finite target; 100× below the metric's moving-vertex
 #: gate (``bunraku.train.eval.MOVE_GATE``), so it never marks a scored vertex.

@@ -83,6 +83,9 @@ def model_card(name: str, record: dict, manifests: list[dict], results: dict | N
         f"- d={m['d_model']}, {m['n_blocks']} blocks, {m['n_heads']} heads, MLP ×{m['mlp_ratio']}, "
         f"{m['head_layers']}-layer heads, {record.get('parameters', '?'):,} parameters"
         + (" (block-diagonal per-layer variant)" if m.get("per_layer") else ""),
+        *([f"- an ensemble of {record['members']} such models, trained alike from seeds "
+           f"{', '.join(str(s) for s in record.get('training', {}).get('seeds', []))}; its Δv is their mean Δv"]
+          if record.get("members", 1) > 1 else []),
         (f"- appearance encoder: `{record['encoder']}` ({m['appearance_dim']}-d, frozen, mean-pooled)"
          if m.get("appearance", True) else "- no appearance term (W_a·φ left out; no encoder runs)"),
         *([f"- layer-subclass embedding: {m['class_dim']}-d"] if m.get("class_dim") else []),
@@ -128,9 +131,11 @@ def _train(args) -> int:
     from bunraku.animate.checkpoint import load as load_ckpt
     from bunraku.animate.checkpoint import save, warm_start
     from bunraku.animate.model import KeyposeTransformer, count_parameters
-    from bunraku.train.loop import support, train
+    from bunraku.train.loop import support, train_ensemble
 
     out = Path(args.output)
+    if args.members < 1:
+        raise UserError(f"--members {args.members}: needs at least 1")
     if out.exists() and not args.force and not args.resume:
         raise UserError(f"{out}: already exists (pass --force to replace it, or --resume)")
     chars, manifests = load_packs(args.pack)
@@ -150,16 +155,21 @@ def _train(args) -> int:
         shared = warm_start(init, vocab, src)
         print(f"warm start from {args.warm_start}: {len(shared)} parameter rows by name")
     work = out.with_name(out.name + ".work")
-    model, info = train(chars, vocab, cfg, _train_cfg(args), out_dir=work, resume=args.resume, init=init)
+    model, info = train_ensemble(chars, vocab, cfg, _train_cfg(args), args.members, out_dir=work,
+                                 resume=args.resume, init=init)
     results = json.loads(Path(args.card_results).read_text()) if args.card_results else None
     record_extra = {"name": args.name or out.name, "parameters": count_parameters(model), "training": info,
                     "support": support(chars, vocab), "packs": [m.get("mesh") for m in manifests],
-                    "excluded_groups": sorted(args.exclude or [])}
+                    "excluded_groups": sorted(args.exclude or []),
+                    **({"members": args.members} if args.members > 1 else {})}
     command = "bunraku " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if args.command_line is None else args.command_line
     record = {"model": cfg.to_dict(), "encoder": manifests[0]["encoder"], **record_extra}
     card = model_card(args.name or out.name, record, manifests, results, command)
     save(out, model, vocab, manifests[0]["encoder"], record_extra, card, overwrite=True)
-    (out / "train_log.csv").write_bytes((work / "train_log.csv").read_bytes())
+    logs = [work / "train_log.csv"] if args.members == 1 else [work / f"member{k}" / "train_log.csv"
+                                                               for k in range(args.members)]
+    for k, log in enumerate(logs):
+        (out / (log.name if args.members == 1 else f"train_log_member{k}.csv")).write_bytes(log.read_bytes())
     print(f"wrote {out} ({info['steps']} steps, {info['seconds']} s, final loss {info['final_loss']:.4f})")
     return 0
 
@@ -204,7 +214,10 @@ def _eval(args) -> int:
         if not args.joint_only:
             cfgs["per-layer (block-diagonal)"] = B.per_layer_config(base)
             cfgs["coordinate MLP"] = B.coordinate_mlp_config(base)
-        res = cross_validate(chars, vocab, cfgs, _train_cfg(args), k=args.cv, seed=args.seed, params=args.params)
+        if args.members < 1:
+            raise UserError(f"--members {args.members}: needs at least 1")
+        res = cross_validate(chars, vocab, cfgs, _train_cfg(args), k=args.cv, seed=args.seed, params=args.params,
+                             members=args.members)
         res["model_row"] = "joint"
         if args.json:
             print(json.dumps(res, indent=1))
@@ -252,6 +265,9 @@ def _model_options(p) -> None:
     p.add_argument("--balanced-loss", action="store_true",
                    help="weigh moving and still layers alike in the loss (see bunraku.animate.model.stage2_loss)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--members", type=int, default=1, metavar="K",
+                   help="train K models alike from seeds SEED..SEED+K-1 and average their Δv "
+                        "(an ensemble; default 1)")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")

@@ -7,6 +7,12 @@ displacement of every vertex of every layer (frame units, zero on layers the par
 does not move). Records come from posing the rig, so tracks with any key layout are read
 the same way the runtime reads them (``bunraku.rig.pose``).
 
+The rest state of a rig with records is its *neutral* pose (``neutral_values``: every
+standard parameter at its standard default, the face and body turned to the viewer),
+not the rig's own defaults: a few rigs are drawn posed (izumi's default is
+``ParamAngleX`` = -30 and ``ParamBodyAngleX`` = -10, hibiki's ``ParamBodyAngleX`` = 10),
+and measured from there their head turn moves one way at every key.
+
 Pack layout (a directory; every array ``.npy``, memory-mapped on load):
 ``manifest.json`` (version, encoder, mesh kind, parameter names, characters with their
 group and counts), ``layer_*`` per layer, ``vertices`` / ``vertex_area`` per vertex,
@@ -26,7 +32,7 @@ import numpy as np
 from bunraku.animate.prior import PRIOR_SCALE
 from bunraku.errors import UserError
 from bunraku.rig.model import Rig
-from bunraku.rig.parameters import canonical_id
+from bunraku.rig.parameters import STANDARD, canonical_id
 from bunraku.rig.pose import Poser
 from bunraku.rig.taxonomy import SUBCLASS_IDS
 
@@ -108,11 +114,29 @@ def vertex_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return out.astype(np.float32)
 
 
+def neutral_values(rig: Rig) -> dict[str, float]:
+    """{parameter id: its neutral value in the rig's units}: the standard default
+    (``STANDARD``, by canonical id) where the rig's range holds it, else the rig's own
+    default (non-standard parameters, and standard ones with an unusual range)."""
+    out = {}
+    for p in rig.parameters:
+        std = STANDARD.get(canonical_id(p.id))
+        out[p.id] = float(std.default) if std is not None and p.min <= std.default <= p.max else float(p.default)
+    return out
+
+
+def neutral_vertices(rig: Rig) -> list[np.ndarray]:
+    """Per layer, its (V, 2) vertices (shared frame) in the neutral pose."""
+    return Poser(rig)(neutral_values(rig)).vertices
+
+
 def rig_records(rig: Rig, params: list[str] | None = None) -> list[Record]:
-    """Every non-rest keypose of every parameter (canonical id; only ``params`` if
-    given) with its displacement field, skipping keyposes that move nothing."""
+    """Every keypose of every parameter (canonical id; only ``params`` if given) but the
+    neutral one, with its displacement field from the neutral pose, skipping keyposes
+    that move nothing."""
     poser = Poser(rig)
-    rest = poser(None)
+    neutral = neutral_values(rig)
+    rest = poser(neutral)
     rest_v = np.concatenate(rest.vertices) if rest.vertices else np.zeros((0, 2))
     keys: dict[str, set[float]] = {}
     for t in rig.tracks:
@@ -123,9 +147,9 @@ def rig_records(rig: Rig, params: list[str] | None = None) -> list[Record]:
         if p.id not in keys or (params is not None and cid not in params) or p.max <= p.min:
             continue
         for q in sorted(keys[p.id]):
-            if abs(q - p.default) < 1e-6 or q < p.min - 1e-6 or q > p.max + 1e-6:
+            if abs(q - neutral[p.id]) < 1e-6 or q < p.min - 1e-6 or q > p.max + 1e-6:
                 continue
-            off = np.concatenate(poser({p.id: q}).vertices) - rest_v
+            off = np.concatenate(poser({**neutral, p.id: q}).vertices) - rest_v
             if not np.any(np.abs(off) > 0):
                 continue
             qbar = 2.0 * (q - p.min) / (p.max - p.min) - 1.0
@@ -134,16 +158,15 @@ def rig_records(rig: Rig, params: list[str] | None = None) -> list[Record]:
 
 
 def character_from_rig(rig: Rig, name: str, features: np.ndarray, with_records: bool = True) -> Character:
-    """A Character (rest geometry, features (L, A) in layer order) from a rig."""
+    """A Character (rest geometry, features (L, A) in layer order) from a rig. With
+    records, the rest geometry is the neutral pose the records are measured from;
+    without (inference), the rig's meshes as they are."""
     counts = [l.mesh.vertex_count for l in rig.layers]
     starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    verts = (
-        np.concatenate([l.mesh.vertices for l in rig.layers]).astype(np.float32)
-        if rig.layers
-        else np.zeros((0, 2), np.float32)
-    )
+    rest = neutral_vertices(rig) if with_records else [l.mesh.vertices for l in rig.layers]
+    verts = np.concatenate(rest).astype(np.float32) if rig.layers else np.zeros((0, 2), np.float32)
     area = (
-        np.concatenate([vertex_areas(l.mesh.vertices, l.mesh.triangles) for l in rig.layers])
+        np.concatenate([vertex_areas(v, l.mesh.triangles) for v, l in zip(rest, rig.layers)])
         if rig.layers
         else np.zeros(0, np.float32)
     )

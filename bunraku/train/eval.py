@@ -188,15 +188,16 @@ def format_table(rows: list[tuple[str, dict]]) -> str:
 
 def cross_validate(characters, vocab: list[str], model_cfgs: dict, train_cfg, k: int = 3,
                    seed: int = 0, baselines: bool = True, progress: bool = True,
-                   params: list[str] | None = None) -> dict:
+                   params: list[str] | None = None, members: int = 1) -> dict:
     """Character-level k-fold CV. ``model_cfgs`` {name: ModelConfig} are each trained on
-    k-1 folds (real and augmented characters) and scored on the held-out fold's real
+    k-1 folds (real and augmented characters; ``members`` models each, as one ensemble:
+    ``bunraku.train.loop.train_ensemble``) and scored on the held-out fold's real
     characters; the fitted baselines are fitted on the same training characters and,
     with the oracles, scored on the same held-out ones.
     Returns {"folds": [[names]...], "methods": {name: summary over all held-out
     characters}, "per_fold": {name: [summary per fold]}}."""
     from bunraku.animate import baselines as B
-    from bunraku.train.loop import support, train
+    from bunraku.train.loop import support, train_ensemble
 
     folds = kfold(characters, k, seed)
     triples: dict[str, list] = {}
@@ -209,7 +210,7 @@ def cross_validate(characters, vocab: list[str], model_cfgs: dict, train_cfg, k:
         sup = support(tr, vocab)
         predictors = []
         for name, mc in model_cfgs.items():
-            model, _ = train(tr, vocab, mc, train_cfg, progress=progress)
+            model, _ = train_ensemble(tr, vocab, mc, train_cfg, members, progress=progress)
             predictors.append((name, ModelPredictor(model, vocab, train_cfg.bf16, name)))
         if baselines:
             for cls in B.FITTED_BASELINES + B.ORACLES:

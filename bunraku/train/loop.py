@@ -22,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 from bunraku.animate.infer import autocast, device_for
-from bunraku.animate.model import KeyposeTransformer, ModelConfig, stage2_loss
+from bunraku.animate.model import KeyposeEnsemble, KeyposeTransformer, ModelConfig, stage2_loss
 from bunraku.train.dataset import MODEL_INPUTS, Character, collate, make_sample
 
 STATE = "train_state.pt"
@@ -198,4 +198,40 @@ def train(
         "steps": step, "seconds": round(time.perf_counter() - t_start, 1),
         "final_loss": last_loss, "records": len(items), "train_config": dataclasses.asdict(cfg),
         "device": str(dev),
+    }
+
+
+def train_ensemble(
+    characters: list[Character],
+    vocab: list[str],
+    model_cfg: ModelConfig,
+    cfg: TrainConfig,
+    members: int = 1,
+    out_dir: Path | None = None,
+    resume: bool = False,
+    init: KeyposeTransformer | None = None,
+    device: str | None = None,
+    progress: bool = True,
+) -> tuple[KeyposeTransformer | KeyposeEnsemble, dict]:
+    """``members`` models trained alike by ``train`` from seeds ``cfg.seed``,
+    ``cfg.seed + 1``, ..., as one ``KeyposeEnsemble`` (one member: that model). With
+    ``out_dir``, member k logs and keeps its resumable state in ``out_dir / f"member{k}"``."""
+    if members == 1:
+        return train(characters, vocab, model_cfg, cfg, out_dir, resume, init, device, progress)
+    models, infos = [], []
+    for k in range(members):
+        m, info = train(characters, vocab, model_cfg, dataclasses.replace(cfg, seed=cfg.seed + k),
+                        out_dir / f"member{k}" if out_dir is not None else None, resume, init, device, progress)
+        models.append(m)
+        infos.append(info)
+    ens = KeyposeEnsemble(model_cfg, members)
+    for dst, src in zip(ens.members, models):
+        dst.load_state_dict(src.state_dict(), strict=True)
+    ens.prior = models[0].prior  # fitted on the same characters: identical for every member
+    ens.to(next(models[0].parameters()).device).eval()
+    return ens, {
+        "members": members, "seeds": [i["train_config"]["seed"] for i in infos],
+        "steps": sum(i["steps"] for i in infos), "seconds": round(sum(i["seconds"] for i in infos), 1),
+        "final_loss": float(np.mean([i["final_loss"] for i in infos])), "records": infos[0]["records"],
+        "train_config": infos[0]["train_config"], "device": infos[0]["device"],
     }
