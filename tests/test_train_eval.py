@@ -173,9 +173,21 @@ def test_records_are_measured_from_the_neutral_pose(samples_dir):
     assert not np.allclose(c.vertices, np.concatenate([l.mesh.vertices for l in rig.layers]), atol=1e-3)
 
 
-def test_training_learns_resumes_and_logs(tmp_path, example_char):
+@pytest.fixture
+def one_thread():
+    """Byte-identical retraining is promised at one thread (``--threads 1``): with several,
+    a BLAS reduction's order may vary (seen once, 14 Dec 2026)."""
+    import torch
+
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)
+
+
+def test_training_learns_resumes_and_logs(tmp_path, example_char, one_thread):
     cfg = ModelConfig(d_model=32, n_blocks=1, appearance_dim=8)
-    tc = TrainConfig(epochs=2, batch=4, lr=3e-3, seed=0, max_vertices=12, max_layers=10, max_tokens=100)
+    tc = TrainConfig(epochs=2, batch=4, lr=3e-3, seed=0, max_vertices=12, max_layers=10, max_tokens=100,
+                     threads=1)
     model, info = train([example_char], list(VOCAB_8), cfg, tc, out_dir=tmp_path / "run", progress=False)
     rows = list(csv.DictReader(open(tmp_path / "run" / "train_log.csv")))
     assert len(rows) == info["steps"] == 8
