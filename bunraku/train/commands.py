@@ -49,6 +49,12 @@ def _model_cfg(args, feature_dim: int, vocab: list[str]):
     return cfg
 
 
+def _members(args) -> int:
+    if args.members < 1:
+        raise UserError(f"--members {args.members}: needs at least 1")
+    return args.members
+
+
 def _train_cfg(args):
     from bunraku.train.loop import TrainConfig
 
@@ -63,7 +69,7 @@ def model_card(name: str, record: dict, manifests: list[dict], results: dict | N
     """MODEL_CARD.md text: what the checkpoint is, what it was trained on (with licence
     categories), per-parameter quality when ``results`` (``bunraku eval --cv --json``)
     are given, and the command that reproduces it."""
-    m = record["model"]
+    m, t = record["model"], record.get("training", {})
     # One entry per character file: the same file may come in several packs (meshes).
     out = set(record.get("excluded_groups", []))
     chars = list({c["name"]: c for man in manifests for c in man["characters"]
@@ -83,9 +89,9 @@ def model_card(name: str, record: dict, manifests: list[dict], results: dict | N
         f"- d={m['d_model']}, {m['n_blocks']} blocks, {m['n_heads']} heads, MLP ×{m['mlp_ratio']}, "
         f"{m['head_layers']}-layer heads, {record.get('parameters', '?'):,} parameters"
         + (" (block-diagonal per-layer variant)" if m.get("per_layer") else ""),
-        *([f"- an ensemble of {record['members']} such models, trained alike from seeds "
-           f"{', '.join(str(s) for s in record.get('training', {}).get('seeds', []))}; its Δv is their mean Δv"]
-          if record.get("members", 1) > 1 else []),
+        *([f"- an ensemble of {t['members']} such models, trained alike from seeds "
+           f"{', '.join(str(s) for s in t['seeds'])}; its Δv is their mean Δv"]
+          if t.get("members", 1) > 1 else []),
         (f"- appearance encoder: `{record['encoder']}` ({m['appearance_dim']}-d, frozen, mean-pooled)"
          if m.get("appearance", True) else "- no appearance term (W_a·φ left out; no encoder runs)"),
         *([f"- layer-subclass embedding: {m['class_dim']}-d"] if m.get("class_dim") else []),
@@ -101,7 +107,6 @@ def model_card(name: str, record: dict, manifests: list[dict], results: dict | N
     ]
     for cat, names in sorted(cats.items()):
         lines.append(f"- {cat}: {', '.join(sorted(names))}")
-    t = record.get("training", {})
     lines += ["", "## Training run", "",
               f"{t.get('steps', '?')} AdamW steps ({t.get('train_config', {}).get('epochs', '?')} epochs, "
               f"lr {t.get('train_config', {}).get('lr', '?')}) in {t.get('seconds', '?')} s on "
@@ -134,8 +139,7 @@ def _train(args) -> int:
     from bunraku.train.loop import support, train_ensemble
 
     out = Path(args.output)
-    if args.members < 1:
-        raise UserError(f"--members {args.members}: needs at least 1")
+    members = _members(args)
     if out.exists() and not args.force and not args.resume:
         raise UserError(f"{out}: already exists (pass --force to replace it, or --resume)")
     chars, manifests = load_packs(args.pack)
@@ -155,21 +159,20 @@ def _train(args) -> int:
         shared = warm_start(init, vocab, src)
         print(f"warm start from {args.warm_start}: {len(shared)} parameter rows by name")
     work = out.with_name(out.name + ".work")
-    model, info = train_ensemble(chars, vocab, cfg, _train_cfg(args), args.members, out_dir=work,
+    model, info = train_ensemble(chars, vocab, cfg, _train_cfg(args), members, out_dir=work,
                                  resume=args.resume, init=init)
     results = json.loads(Path(args.card_results).read_text()) if args.card_results else None
     record_extra = {"name": args.name or out.name, "parameters": count_parameters(model), "training": info,
                     "support": support(chars, vocab), "packs": [m.get("mesh") for m in manifests],
-                    "excluded_groups": sorted(args.exclude or []),
-                    **({"members": args.members} if args.members > 1 else {})}
+                    "excluded_groups": sorted(args.exclude or [])}
     command = "bunraku " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if args.command_line is None else args.command_line
     record = {"model": cfg.to_dict(), "encoder": manifests[0]["encoder"], **record_extra}
     card = model_card(args.name or out.name, record, manifests, results, command)
     save(out, model, vocab, manifests[0]["encoder"], record_extra, card, overwrite=True)
-    logs = [work / "train_log.csv"] if args.members == 1 else [work / f"member{k}" / "train_log.csv"
-                                                               for k in range(args.members)]
-    for k, log in enumerate(logs):
-        (out / (log.name if args.members == 1 else f"train_log_member{k}.csv")).write_bytes(log.read_bytes())
+    logs = ({"train_log.csv": work / "train_log.csv"} if members == 1 else
+            {f"train_log_member{k}.csv": work / f"member{k}" / "train_log.csv" for k in range(members)})
+    for name, log in logs.items():
+        (out / name).write_bytes(log.read_bytes())
     print(f"wrote {out} ({info['steps']} steps, {info['seconds']} s, final loss {info['final_loss']:.4f})")
     return 0
 
@@ -214,10 +217,8 @@ def _eval(args) -> int:
         if not args.joint_only:
             cfgs["per-layer (block-diagonal)"] = B.per_layer_config(base)
             cfgs["coordinate MLP"] = B.coordinate_mlp_config(base)
-        if args.members < 1:
-            raise UserError(f"--members {args.members}: needs at least 1")
         res = cross_validate(chars, vocab, cfgs, _train_cfg(args), k=args.cv, seed=args.seed, params=args.params,
-                             members=args.members)
+                             members=_members(args))
         res["model_row"] = "joint"
         if args.json:
             print(json.dumps(res, indent=1))
