@@ -284,6 +284,44 @@ def test_group_position_tells_the_upper_lid_from_the_lower():
     torch.testing.assert_close(both[1, :5], rel[0, :5], atol=0.15, rtol=0)
 
 
+def test_a_brow_is_no_part_of_its_eye():
+    from bunraku.animate.model import group_position
+    from bunraku.rig.taxonomy import SUBCLASS_IDS
+
+    lash_l, brow_l = SUBCLASS_IDS.index("eyes/lash_l"), SUBCLASS_IDS.index("eyes/brow_l")
+    eye = torch.tensor([[[0.30, -0.50], [0.30, -0.30]]])  # an upper and a lower lid
+    valid = torch.ones(1, 3, dtype=torch.bool)
+    for brow_y in (-0.70, -0.90):  # a brow drawn nearer the eye, or higher
+        v = torch.cat([eye, torch.tensor([[[0.30, brow_y]]])], 1)
+        rel = group_position(v, valid, torch.tensor([[lash_l, lash_l, brow_l]]))
+        assert rel[0, 0, 1] < -0.8 and rel[0, 1, 1] > 0.8  # the lids fill their own eye box
+
+
+def test_anchor_position_places_vertices_on_the_face_and_the_torso():
+    from bunraku.animate.model import anchor_position
+    from bunraku.rig.taxonomy import SUBCLASS_IDS
+
+    skin, body, lash = (SUBCLASS_IDS.index(s) for s in ("face/skin", "torso/body", "eyes/lash_l"))
+    # a face box x 0..0.4, y -0.6..-0.2, a torso box x -0.2..0.6, y 0..0.8, an eye on the
+    # face, and a padding token
+    v = torch.tensor([[[0.0, -0.6], [0.4, -0.2], [-0.2, 0.0], [0.6, 0.8], [0.2, -0.4], [9.0, 9.0]]])
+    cls = torch.tensor([[skin, skin, body, body, lash, 0]])
+    valid = torch.tensor([[True] * 5 + [False]])
+    rel = anchor_position(v, valid, cls)
+    assert rel.shape == (1, 6, 4)
+    torch.testing.assert_close(rel[0, 4, :2], torch.zeros(2))  # the eye is the face's centre
+    assert abs(rel[0, 4, 2]) < 1e-6 and rel[0, 4, 3] < -1.5  # straight above the torso, outside its box
+    assert (rel[0, 0, :2] < -0.9).all() and (rel[0, 1, :2] > 0.9).all()  # the face's corners
+    assert torch.equal(rel[0, 5], torch.zeros(4))  # padding reads as 0
+    # the same character twice the size elsewhere: the same places (but for the box's
+    # padding, which is in frame units)
+    big = anchor_position(v * 2 - 0.5, valid, cls)
+    torch.testing.assert_close(big[0, :5], rel[0, :5], atol=0.06, rtol=0.03)
+    # a character with no face or torso layer is placed in the box of all its vertices
+    lone = anchor_position(v[:, 4:], valid[:, 4:], cls[:, 4:])
+    torch.testing.assert_close(lone[0, 0], torch.zeros(4))
+
+
 def test_group_position_switch():
     args = _inputs([3, 4])
     cls = torch.tensor([[0, 5]])
@@ -293,3 +331,9 @@ def test_group_position_switch():
         with pytest.raises(ValueError, match="layer_class"):
             m(*args)
     assert KeyposeTransformer(TINY).cfg.group_freqs == -1  # off unless asked for
+    m = KeyposeTransformer(dataclasses.replace(TINY, anchor_freqs=1)).eval()
+    with torch.no_grad():
+        assert m(*args, cls)[0].shape == (1, 7, 2)
+        with pytest.raises(ValueError, match="layer_class"):
+            m(*args)
+    assert KeyposeTransformer(TINY).cfg.anchor_freqs == -1

@@ -23,7 +23,10 @@ network otherwise has to rediscover "this small layer is an eye" from appearance
 The fitted prior travels with the model as ``model.prior`` (a checkpoint's
 ``prior.json``). ``appearance=False`` drops ``W_a·φ``: measured on our ~20 training
 characters, the frozen encoder's features let the network tell training characters apart
-and lowered held-out scores (docs/stage2.md).
+and lowered held-out scores (docs/stage2.md). ``group_freqs`` and ``anchor_freqs`` add
+where the vertex lies in its part group's box (``group_position``) and in its character's
+face and torso boxes (``anchor_position``), computed here from the vertices and classes
+the model already gets.
 """
 
 from __future__ import annotations
@@ -51,7 +54,9 @@ class ModelConfig:
     (``bunraku.animate.prior``) to the token (off in the paper's token);
     ``appearance=False`` drops the ``W_a·φ`` term (no encoder runs at inference);
     ``group_freqs >= 0`` adds γ_m of the vertex position relative to its part group's
-    box (``group_position``), m = ``group_freqs`` (-1 = off, the paper's token)."""
+    box (``group_position``), m = ``group_freqs`` (-1 = off, the paper's token);
+    ``anchor_freqs >= 0`` adds γ_m of its position relative to the face's and the torso's
+    boxes (``anchor_position``; -1 = off)."""
 
     vocab_size: int = 8
     d_model: int = 256
@@ -70,6 +75,7 @@ class ModelConfig:
     motion_prior: bool = False
     appearance: bool = True
     group_freqs: int = -1
+    anchor_freqs: int = -1
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -93,12 +99,14 @@ def fourier(x: torch.Tensor, m: int) -> torch.Tensor:
 
 def _group_table() -> tuple[torch.Tensor, int]:
     """Subclass index -> part group index: the class, with the side for paired subclasses
-    (eyes/iris_l, eyes/lash_l, eyes/brow_l -> eyes, left; mouth/lips, mouth/inner ->
-    mouth)."""
+    (eyes/iris_l, eyes/lash_l, eyes/white_l -> eye, left; mouth/lips, mouth/inner ->
+    mouth). A brow is a group of its own: inside an eye's box that reached up to the brow,
+    where an eyelid lies would depend on how high each artist draws the brow (measured:
+    with brows in the eye group, blinks scored 0.75 / 0.78 held out; apart, 0.82 / 0.85)."""
     names = []
     for s in SUBCLASS_IDS:
         cls, sub = s.split("/")
-        names.append(cls + (sub[-2:] if sub[-2:] in ("_l", "_r") else ""))
+        names.append(("brow" if sub.startswith("brow") else cls) + (sub[-2:] if sub[-2:] in ("_l", "_r") else ""))
     uniq = sorted(set(names))
     return torch.tensor([uniq.index(n) for n in names]), len(uniq)
 
@@ -124,6 +132,39 @@ def group_position(vertices: torch.Tensor, valid: torch.Tensor, token_class: tor
     lo_t, hi_t = torch.gather(lo, 1, idx), torch.gather(hi, 1, idx)
     centre, half = (lo_t + hi_t) / 2, (hi_t - lo_t) / 2 + GROUP_PAD
     return torch.where(valid[:, :, None], (vertices - centre) / half, torch.zeros_like(vertices))
+
+
+#: Anchors of ``anchor_position``: the face, for the head's motion, and the torso, for
+#: the body's (subclass ids).
+ANCHORS = (("face/skin",), ("torso/body", "torso/garment", "torso/neck"))
+
+
+def _box_of(vertices: torch.Tensor, member: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, 1, 2) centre and half extent (+ ``GROUP_PAD``) of the vertices (B, T, 2) where
+    ``member`` (B, T) holds, shared frame."""
+    big = torch.finfo(vertices.dtype).max
+    lo = torch.where(member[:, :, None], vertices, big).amin(1, keepdim=True)
+    hi = torch.where(member[:, :, None], vertices, -big).amax(1, keepdim=True)
+    return (lo + hi) / 2, (hi - lo) / 2 + GROUP_PAD
+
+
+def anchor_position(vertices: torch.Tensor, valid: torch.Tensor, token_class: torch.Tensor) -> torch.Tensor:
+    """(B, T, 2·len(ANCHORS)): each vertex's position in the box of its character's face
+    and in the box of its torso (-1 .. 1 across the box; shared frame in, box units out).
+    A character without the anchor's layers uses the box of all its valid vertices. The
+    head turns and tilts about the face, the body about the torso; where a vertex lies
+    relative to them, not on the canvas, says which way it goes, whatever the framing
+    (bust-up or full body, large or chibi)."""
+    out = []
+    for ids in ANCHORS:
+        member = valid & torch.isin(token_class, torch.tensor([SUBCLASS_IDS.index(i) for i in ids],
+                                                               device=token_class.device))
+        has = member.any(1, keepdim=True)
+        member = torch.where(has, member, valid)
+        centre, half = _box_of(vertices, member)
+        out.append((vertices - centre) / half)
+    zero = torch.zeros((), dtype=vertices.dtype, device=vertices.device)
+    return torch.where(valid[:, :, None], torch.cat(out, -1), zero)
 
 
 def layer_slot(layer_index: torch.Tensor, n_layers: torch.Tensor, slots: int) -> torch.Tensor:
@@ -173,7 +214,8 @@ class KeyposeTransformer(nn.Module):
         d = cfg.d_model
         geo = (2 * (1 + 2 * cfg.pos_freqs) + cfg.par_dim + (1 + 2 * cfg.key_freqs) + cfg.lay_dim
                + cfg.class_dim + (2 if cfg.motion_prior else 0)
-               + (2 * (1 + 2 * cfg.group_freqs) if cfg.group_freqs >= 0 else 0))
+               + (2 * (1 + 2 * cfg.group_freqs) if cfg.group_freqs >= 0 else 0)
+               + (2 * len(ANCHORS) * (1 + 2 * cfg.anchor_freqs) if cfg.anchor_freqs >= 0 else 0))
         self.e_par = nn.Embedding(cfg.vocab_size, cfg.par_dim)
         self.e_lay = nn.Embedding(cfg.layer_slots, cfg.lay_dim)
         self.e_cls = nn.Embedding(len(SUBCLASS_IDS), cfg.class_dim) if cfg.class_dim else None
@@ -233,6 +275,11 @@ class KeyposeTransformer(nn.Module):
                 raise ValueError("this model places vertices in their part groups: pass layer_class")
             rel = group_position(vertices, valid, torch.gather(layer_class, 1, tl))
             parts.append(fourier(rel, self.cfg.group_freqs))
+        if self.cfg.anchor_freqs >= 0:
+            if layer_class is None:
+                raise ValueError("this model places vertices relative to the face and torso: pass layer_class")
+            rel = anchor_position(vertices, valid, torch.gather(layer_class, 1, tl))
+            parts.append(fourier(rel, self.cfg.anchor_freqs))
         if self.cfg.motion_prior:
             if layer_prior is None:
                 raise ValueError("this model takes a motion prior: pass layer_prior")

@@ -41,7 +41,7 @@ def _model_cfg(args, feature_dim: int, vocab: list[str]):
     cfg = ModelConfig(vocab_size=len(vocab), d_model=args.d_model, n_blocks=args.blocks,
                       n_heads=args.heads, appearance_dim=feature_dim, class_dim=args.class_dim,
                       motion_prior=args.motion_prior, appearance=not args.no_appearance,
-                      group_freqs=args.group_freqs)
+                      group_freqs=args.group_freqs, anchor_freqs=args.anchor_freqs)
     if getattr(args, "variant", "joint") == "per-layer":
         cfg = B.per_layer_config(cfg)
     elif getattr(args, "variant", "joint") == "coord-mlp":
@@ -98,6 +98,8 @@ def model_card(name: str, record: dict, manifests: list[dict], results: dict | N
         *(["- input: the class-mean motion prior of each layer (prior.json)"] if m.get("motion_prior") else []),
         *([f"- input: γ{m['group_freqs']} of each vertex's position in its part group's box"]
           if m.get("group_freqs", -1) >= 0 else []),
+        *([f"- input: γ{m['anchor_freqs']} of each vertex's position in its character's face box and torso box"]
+          if m.get("anchor_freqs", -1) >= 0 else []),
         f"- vocabulary ({m['vocab_size']} parameters, list order = embedding index): see vocab.json", "",
         "## Training data", "",
         f"{len(chars)} characters in {len({c['group'] for c in chars})} same-character groups; "
@@ -261,6 +263,9 @@ def _model_options(p) -> None:
     p.add_argument("--group-freqs", type=int, default=-1, metavar="M",
                    help="give each token γ_M of its position in its part group's box (eyes of one side, "
                         "mouth, ...; bunraku.animate.model.group_position); default -1: off")
+    p.add_argument("--anchor-freqs", type=int, default=-1, metavar="M",
+                   help="give each token γ_M of its position in its character's face box and torso box "
+                        "(bunraku.animate.model.anchor_position); default -1: off")
     p.add_argument("--no-appearance", action="store_true",
                    help="leave out the appearance term W_a·φ (no encoder at inference)")
     p.add_argument("--balanced-loss", action="store_true",
