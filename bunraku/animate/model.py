@@ -115,37 +115,37 @@ GROUP_OF_SUBCLASS, N_GROUPS = _group_table()
 GROUP_PAD = 0.01  # shared-frame units added to a group box's half extent
 
 
+def _group_boxes(vertices: torch.Tensor, valid: torch.Tensor, group: torch.Tensor,
+                 n_groups: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, n_groups, 2) centre and half extent (+ ``GROUP_PAD``) of the box of the valid
+    vertices (B, T, 2) of each group; ``group`` (B, T) long, each token's group index."""
+    b, t, _ = vertices.shape
+    idx = group[:, :, None].expand(b, t, 2)
+    big = torch.finfo(vertices.dtype).max
+    lo = torch.full((b, n_groups, 2), big, dtype=vertices.dtype, device=vertices.device)
+    hi = torch.full_like(lo, -big)
+    lo = lo.scatter_reduce(1, idx, torch.where(valid[:, :, None], vertices, big), "amin")
+    hi = hi.scatter_reduce(1, idx, torch.where(valid[:, :, None], vertices, -big), "amax")
+    return (lo + hi) / 2, (hi - lo) / 2 + GROUP_PAD
+
+
 def group_position(vertices: torch.Tensor, valid: torch.Tensor, token_class: torch.Tensor) -> torch.Tensor:
     """(B, T, 2): each vertex's position in the box of all valid vertices of its part
     group (``GROUP_OF_SUBCLASS``) in its character, -1 .. 1 across the box (shared frame
     in, box units out). The upper and the lower eyelid, or lip, are told apart by where
     they lie in the eye or the mouth, which their absolute canvas position cannot say
     across characters."""
-    b, t, _ = vertices.shape
     g = GROUP_OF_SUBCLASS.to(vertices.device)[token_class.clamp(min=0)]
-    idx = g[:, :, None].expand(b, t, 2)
-    big = torch.finfo(vertices.dtype).max
-    lo = torch.full((b, N_GROUPS, 2), big, dtype=vertices.dtype, device=vertices.device)
-    hi = torch.full_like(lo, -big)
-    lo = lo.scatter_reduce(1, idx, torch.where(valid[:, :, None], vertices, big), "amin")
-    hi = hi.scatter_reduce(1, idx, torch.where(valid[:, :, None], vertices, -big), "amax")
-    lo_t, hi_t = torch.gather(lo, 1, idx), torch.gather(hi, 1, idx)
-    centre, half = (lo_t + hi_t) / 2, (hi_t - lo_t) / 2 + GROUP_PAD
-    return torch.where(valid[:, :, None], (vertices - centre) / half, torch.zeros_like(vertices))
+    centre, half = _group_boxes(vertices, valid, g, N_GROUPS)
+    idx = g[:, :, None].expand(*g.shape, 2)
+    rel = (vertices - torch.gather(centre, 1, idx)) / torch.gather(half, 1, idx)
+    return torch.where(valid[:, :, None], rel, torch.zeros_like(vertices))
 
 
 #: Anchors of ``anchor_position``: the face, for the head's motion, and the torso, for
-#: the body's (subclass ids).
+#: the body's (subclass ids), and their ``SUBCLASS_IDS`` indices.
 ANCHORS = (("face/skin",), ("torso/body", "torso/garment", "torso/neck"))
-
-
-def _box_of(vertices: torch.Tensor, member: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(B, 1, 2) centre and half extent (+ ``GROUP_PAD``) of the vertices (B, T, 2) where
-    ``member`` (B, T) holds, shared frame."""
-    big = torch.finfo(vertices.dtype).max
-    lo = torch.where(member[:, :, None], vertices, big).amin(1, keepdim=True)
-    hi = torch.where(member[:, :, None], vertices, -big).amax(1, keepdim=True)
-    return (lo + hi) / 2, (hi - lo) / 2 + GROUP_PAD
+_ANCHOR_CLASSES = tuple(torch.tensor([SUBCLASS_IDS.index(i) for i in ids]) for ids in ANCHORS)
 
 
 def anchor_position(vertices: torch.Tensor, valid: torch.Tensor, token_class: torch.Tensor) -> torch.Tensor:
@@ -156,13 +156,12 @@ def anchor_position(vertices: torch.Tensor, valid: torch.Tensor, token_class: to
     relative to them, not on the canvas, says which way it goes, whatever the framing
     (bust-up or full body, large or chibi)."""
     out = []
-    for ids in ANCHORS:
-        member = valid & torch.isin(token_class, torch.tensor([SUBCLASS_IDS.index(i) for i in ids],
-                                                               device=token_class.device))
-        has = member.any(1, keepdim=True)
-        member = torch.where(has, member, valid)
-        centre, half = _box_of(vertices, member)
-        out.append((vertices - centre) / half)
+    for classes in _ANCHOR_CLASSES:
+        member = valid & torch.isin(token_class, classes.to(token_class.device))
+        member = torch.where(member.any(1, keepdim=True), member, valid)
+        # group 0: the anchor's vertices (the box wanted), group 1: every other token
+        centre, half = _group_boxes(vertices, valid, (~member).long(), 2)
+        out.append((vertices - centre[:, :1]) / half[:, :1])
     zero = torch.zeros((), dtype=vertices.dtype, device=vertices.device)
     return torch.where(valid[:, :, None], torch.cat(out, -1), zero)
 
