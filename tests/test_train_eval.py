@@ -140,6 +140,20 @@ def test_pack_round_trip(tmp_path, example_char):
     np.testing.assert_allclose(c.features, example_char.features, atol=1e-2)  # float16 storage
 
 
+def test_a_second_packs_copy_of_a_file_trains_but_is_never_scored(tmp_path, example_char):
+    """The same character packed with artist and with generated meshes: its second copy
+    is a training-only copy, so CV scores the file once, and its fold never trains on it."""
+    from bunraku.train.commands import load_packs
+
+    other = dataclasses.replace(example_char, name="other", group="other")
+    write_pack(tmp_path / "a", [example_char, other], "enc", "artist", {})
+    write_pack(tmp_path / "g", [example_char], "enc", "generated", {})
+    chars, _ = load_packs([str(tmp_path / "a"), str(tmp_path / "g")])
+    assert [(c.name, c.augmented) for c in chars] == [("example", ""), ("other", ""), ("example", "mesh:generated")]
+    folds = kfold(chars, 2)
+    assert folds[0] == folds[2] != folds[1]
+
+
 def test_example_records_are_the_13_passes(example_char):
     keys = [(r.param, r.q) for r in example_char.records]
     assert len(keys) == 13 and {p for p, _ in keys} == set(VOCAB_8)

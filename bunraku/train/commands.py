@@ -20,13 +20,22 @@ def _vocab(name: str) -> list[str]:
 
 
 def load_packs(paths: list[str]):
-    """All characters of the packs (one encoder across them) and their manifests."""
+    """All characters of the packs (one encoder across them) and their manifests.
+
+    A file that an earlier pack already holds (the same character with the other mesh:
+    ``corpus pack --mesh generated``) comes in as a training-only copy, flagged
+    ``augmented = "mesh:<mesh>"``: it is trained on, and cross-validation scores each file
+    once, on the first pack's meshes, and never trains on a held-out group's copies."""
+    import dataclasses
+
     from bunraku.train.dataset import read_pack
 
-    chars, manifests = [], []
+    chars, manifests, seen = [], [], set()
     for p in paths:
         c, m = read_pack(p)
-        chars += c
+        chars += [dataclasses.replace(x, augmented=f"mesh:{m['mesh']}")
+                  if x.name in seen and not x.augmented else x for x in c]
+        seen |= {x.name for x in c if not x.augmented}
         manifests.append(m)
     encs = {m["encoder"] for m in manifests}
     if len(encs) > 1:
@@ -286,7 +295,8 @@ def register(sub) -> None:
     p = sub.add_parser("train", help="train a Stage 2 checkpoint from packs",
                        description="Train the joint keypose transformer on Stage 2 packs "
                        "(bunraku corpus pack). Uses CUDA when available.")
-    p.add_argument("--pack", nargs="+", required=True, metavar="PACK")
+    p.add_argument("--pack", nargs="+", required=True, metavar="PACK",
+                   help="training packs (a file repeated in a later pack, e.g. with generated meshes, is one more copy)")
     p.add_argument("-o", "--output", required=True, metavar="CKPT_DIR")
     _model_options(p)
     p.add_argument("--variant", choices=("joint", "per-layer", "coord-mlp"), default="joint",
@@ -314,7 +324,8 @@ def register(sub) -> None:
     p.add_argument("--layers", nargs="+", default=None,
                    help="score only these layers (taxonomy class/subclass or layer name); all stay in the forward pass")
     p.add_argument("--cv", type=int, default=None, metavar="K", help="character-level K-fold CV on --pack")
-    p.add_argument("--pack", nargs="+", default=None, metavar="PACK")
+    p.add_argument("--pack", nargs="+", default=None, metavar="PACK",
+                   help="CV packs: each file is scored on the first pack's meshes; its copies in later packs only train")
     p.add_argument("--joint-only", action="store_true", help="CV: skip the per-layer and MLP baselines")
     _model_options(p)
     p.set_defaults(func=_eval)
