@@ -3,6 +3,7 @@ protocol on bundles, or character-level k-fold CV on packs)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shlex
 import sys
@@ -26,8 +27,6 @@ def load_packs(paths: list[str]):
     ``corpus pack --mesh generated``) comes in as a training-only copy, flagged
     ``augmented = "mesh:<mesh>"``: it is trained on, and cross-validation scores each file
     once, on the first pack's meshes, and never trains on a held-out group's copies."""
-    import dataclasses
-
     from bunraku.train.dataset import read_pack
 
     chars, manifests, seen = [], [], set()
