@@ -62,12 +62,14 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=REPO / "out")
     ap.add_argument("--limit", type=int, default=None, help="score only the first N held-out rigs")
     ap.add_argument("--gate", action="store_true",
-                    help="only measure the character/background gate on the built-in example")
+                    help="only measure the character/background gate: the built-in example over "
+                         "plain and gradient backgrounds and over sheets of paper, and the false "
+                         "backdrops it finds in renders of the Live2D samples")
     ap.add_argument("--precompute", action="store_true",
                     help="only render and cache the inputs and ground-truth stacks")
     args = ap.parse_args()
     if args.gate:
-        return _gate_bench()
+        return _gate_bench(args)
     if not args.samples.is_dir():
         print(f"{args.samples} is absent: this benchmark needs the Live2D samples")
         return 0
@@ -167,13 +169,26 @@ def _case(cr, k: int, p: int, cache: Path) -> tuple[LayerStack, np.ndarray]:
     return gt, image
 
 
-def _gate_bench() -> int:
+def _gate_bench(args) -> int:
     """Soft alpha IoU of the gate against the true alpha: the example's flattened image
-    over three colours and two gradients (linear, vignette), lossless and JPEG q95 / q85."""
+    over three colours and two gradients (linear, vignette), and over sheets of paper or
+    card on a table (the backdrop peel), lossless and JPEG q95 / q85; then how often the
+    backdrop peel fires on renders of the Live2D samples over plain colours, where there
+    is no backdrop to find."""
     import io
 
     from bunraku.decompose.gate import gate
     from bunraku.example.files import example_flat_png_path
+
+    def encode(flat, q):
+        if q is None:
+            return flat
+        buf = io.BytesIO()
+        Image.fromarray(flat).save(buf, "JPEG", quality=q)
+        return np.array(Image.open(buf))
+
+    def run(flat):
+        return gate(np.dstack([flat, np.full(flat.shape[:2], 255, np.uint8)]))
 
     im = np.array(Image.open(example_flat_png_path()).convert("RGBA")).astype(np.float64)
     a = im[..., 3] / 255.0
@@ -183,19 +198,58 @@ def _gate_bench() -> int:
     backgrounds = {str(c): np.array(c, np.float64) for c in [(255, 255, 255), (40, 90, 160), (230, 200, 180)]}
     backgrounds["linear gradient"] = (1 - v[..., None]) * (120, 170, 230) + v[..., None] * (245, 215, 225)
     backgrounds["vignette"] = (1 - r2) * (250, 240, 200) + r2 * (150, 110, 70)
-    print("| background | encoding | gate soft alpha IoU |\n|---|---|---|")
+    paper, wood = (246, 242, 232), (120, 80, 50)
+    sheets = {  # (sheet colour, table, corners in canvas pixels, rotation in degrees)
+        "paper on wood, tilted 6°, the feet over its edge": (paper, wood, (70, 40, 410, 600), 6),
+        "paper on wood, the feet over its edge": (paper, wood, (70, 40, 410, 600), 0),
+        "blue card on white, tilted -4°": ((170, 200, 235), (255, 255, 255), (70, 40, 410, 600), -4),
+        "paper on grey, the whole figure on it": (paper, (90, 90, 95), (60, 30, 420, 636), 0),
+        "paper on the linear gradient": (paper, backgrounds["linear gradient"], (70, 40, 410, 600), 6),
+        "paper behind the upper body only": (paper, wood, (90, 50, 390, 330), 3),
+    }
+    for name, (colour, table, box, angle) in sheets.items():
+        cover = _quad_coverage((h, w), box, angle)[..., None]
+        backgrounds[name] = np.asarray(table, np.float64) * (1 - cover) + np.asarray(colour, np.float64) * cover
+    print("| background | encoding | gate soft alpha IoU | backdrop found |\n|---|---|---|---|")
     for name, bg in backgrounds.items():
         flat = np.round(im[..., :3] * a[..., None] + bg * (1 - a[..., None])).astype(np.uint8)
         for q in (None, 95, 85):
-            f = flat
-            if q is not None:
-                buf = io.BytesIO()
-                Image.fromarray(flat).save(buf, "JPEG", quality=q)
-                f = np.array(Image.open(buf))
-            g = gate(np.dstack([f, np.full(f.shape[:2], 255, np.uint8)]))
+            g = run(encode(flat, q))
             iou = np.minimum(g.alpha, a).sum() / np.maximum(g.alpha, a).sum()
-            print(f"| {name} | {'PNG' if q is None else f'JPEG q{q}'} | {iou:.4f} |")
+            found = any("backdrop" in n for n in g.notes)
+            print(f"| {name} | {'PNG' if q is None else f'JPEG q{q}'} | {iou:.4f} | {'yes' if found else 'no'} |")
+    if not args.samples.is_dir():
+        print(f"{args.samples} is absent: no false-backdrop count on the Live2D samples")
+        return 0
+    fired, n = [], 0
+    for k, cr in enumerate(import_samples(args.samples, args.cache / "bundles")):
+        rng = np.random.default_rng([7, k])
+        for values in (cr.rig.rest_values(), random_pose(cr.rig, rng)):
+            for colour in [(255, 255, 255), (40, 90, 160), (230, 200, 180), (20, 20, 20)]:
+                shot = render(cr.rig, values, size=SIZE, background=colour)[..., :3]
+                for q in (None, 90):
+                    n += 1
+                    if any("backdrop" in t for t in run(encode(shot, q)).notes):
+                        fired.append(f"{cr.folder}/{cr.name} over {colour}")
+    print(f"\nfalse backdrops on renders of the Live2D samples (rest and a random pose, over white, "
+          f"slate blue, beige and near-black, PNG and JPEG q90): {len(fired)} of {n}" + "".join(f"\n  {f}" for f in fired))
     return 0
+
+
+def _quad_coverage(shape: tuple[int, int], box, angle: float) -> np.ndarray:
+    """(H, W) float in [0, 1]: the anti-aliased coverage of the rectangle ``box`` (x0, y0,
+    x1, y1 canvas pixels) turned by ``angle`` degrees about its centre (4× supersampled)."""
+    import cv2
+
+    x0, y0, x1, y1 = box
+    centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    t = np.deg2rad(angle)
+    rot = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    corners = (np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], np.float64) - centre) @ rot.T + centre
+    ss = 4
+    m = np.zeros((shape[0] * ss, shape[1] * ss), np.uint8)
+    cv2.fillPoly(m, [np.round(corners * ss).astype(np.int32)], 255)
+    return cv2.resize(m.astype(np.float64) / 255, shape[::-1], interpolation=cv2.INTER_AREA)
 
 
 def _fmt(v) -> str:

@@ -7,6 +7,7 @@ import struct
 import zlib
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from PIL import Image
@@ -115,6 +116,75 @@ def test_gate_on_a_gradient_background(example_rgba, kind):
     truth = a[..., 0]
     assert np.minimum(g.alpha, truth).sum() / np.maximum(g.alpha, truth).sum() > 0.97
     assert g.background is not None and not g.notes
+
+
+def _on_a_sheet(rgba: np.ndarray, sheet=(246, 242, 232), table=(120, 80, 50)) -> np.ndarray:
+    """The character on a sheet of paper turned 6° on a table, its feet over the sheet's
+    lower edge: (H, W, 4) uint8 opaque."""
+    h, w = rgba.shape[:2]
+    ss = 4
+    centre = np.array([240.0, 320.0])
+    t = np.deg2rad(6)
+    corners = (np.array([[70, 40], [410, 40], [410, 600], [70, 600]], np.float64) - centre) @ np.array(
+        [[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]]).T + centre
+    m = np.zeros((h * ss, w * ss), np.uint8)
+    cv2.fillPoly(m, [np.round(corners * ss).astype(np.int32)], 255)
+    cover = cv2.resize(m.astype(np.float64) / 255, (w, h), interpolation=cv2.INTER_AREA)[..., None]
+    bg = np.array(table, np.float64) * (1 - cover) + np.array(sheet, np.float64) * cover
+    a = rgba[..., 3:] / 255.0
+    flat = np.round(rgba[..., :3] * a + bg * (1 - a)).astype(np.uint8)
+    return np.dstack([flat, np.full((h, w), 255, np.uint8)])
+
+
+def test_gate_keeps_a_sheet_of_paper_behind_the_character_static(example_rgba):
+    """The paper's limitation: a sheet behind the character must not animate with it."""
+    g = gate(_on_a_sheet(example_rgba))
+    truth = example_rgba[..., 3] / 255.0
+    assert np.minimum(g.alpha, truth).sum() / np.maximum(g.alpha, truth).sum() > 0.98  # measured 0.988
+    assert len(g.notes) == 1 and "backdrop" in g.notes[0] and "#f6f2e8" in g.notes[0]
+    # the static layer holds the sheet, completed under the character in its colour
+    under = g.background[(truth == 1) & (np.arange(640)[:, None] < 560)][:, :3].astype(float)
+    assert np.median(np.linalg.norm(under - (246, 242, 232), axis=1)) < 2
+    stack = decompose_image(_on_a_sheet(example_rgba), SingleLayerDecomposer())
+    assert [l.static for l in stack.layers] == [True, False]
+    assert stack.layers[1].box[3] < 580  # the character alone, not the sheet's 600+ px
+
+
+@pytest.mark.parametrize("shape", ["disc", "box"])
+def test_gate_does_not_take_a_flat_body_for_a_sheet(shape):
+    """A round mascot (not straight-edged) and a box-shaped one whose only marks are a
+    face (no figure drawn over it) are characters."""
+    im = np.full((512, 512, 3), 255, np.uint8)
+    if shape == "disc":
+        cv2.circle(im, (256, 256), 160, (120, 200, 120), -1, cv2.LINE_AA)
+    else:
+        cv2.rectangle(im, (100, 120), (412, 400), (120, 200, 120), -1)
+    for x in (200, 312):
+        cv2.circle(im, (x, 230), 22, (30, 30, 30), -1, cv2.LINE_AA)
+    g = gate(np.dstack([im, np.full((512, 512), 255, np.uint8)]))
+    assert not g.notes and g.alpha[256, 256] == 1
+
+
+def test_gate_finds_no_backdrop_behind_a_real_character(samples_dir):
+    """Rendered Live2D characters over a plain colour have no backdrop (the benchmark
+    counts 0 false backdrops over all the samples, four colours, PNG and JPEG). The white
+    cat is the hard case: its flat white body fills most of it, with the rest drawn on
+    it; its edge is not straight (a first version of the peel took it for a sheet)."""
+    import io
+
+    from bunraku.corpus import find_models, load_source
+    from bunraku.corpus.convert import to_rig
+    from bunraku.render import render
+
+    turned = {"ParamAngleX": 25.4, "ParamAngleY": 4.1, "ParamEyeROpen": 0.04, "ParamBodyAngleY": 20.2}
+    for folder, colour in (("Hiyori", (255, 255, 255)), ("Hiyori", (40, 90, 160)), ("tororo", (230, 200, 180))):
+        (model,) = [m for m in find_models(samples_dir / folder) if m.name.endswith(".model3.json")]
+        rig, _ = to_rig(load_source(model), max_size=512)
+        for values in (rig.rest_values(), rig.rest_values() | turned):
+            buf = io.BytesIO()
+            Image.fromarray(render(rig, values, size=512, background=colour)[..., :3]).save(buf, "JPEG", quality=90)
+            shot = np.array(Image.open(buf))
+            assert not gate(np.dstack([shot, np.full(shot.shape[:2], 255, np.uint8)])).notes, (folder, colour)
 
 
 @pytest.mark.parametrize("mode", ["L", "CMYK", "P", "RGBA", "I;16"])

@@ -14,6 +14,12 @@
   the same, with B(x, y) in place of one colour.
 - Any other opaque image: no background can be told apart classically; everything is
   the character and a note says so (a learned decomposer may still find one).
+- A backdrop inside the image (the paper's limitation: a sheet of paper behind a chibi
+  gets animated like a body part): once the background is off, if the rim of what is
+  left is again mostly one colour S, the large, solid, nearly convex region of colour S
+  joined to that rim, around which the rest is drawn, is a backdrop (``_backdrop``). It
+  joins the static background layer; the character's rim is unmixed from the
+  background's colour next to it (the pull-push fill of background and backdrop).
 
 ``background_mask`` lets a learned decomposer supply its own non-character pixels (the
 paper's limitation: a sheet of paper behind a chibi must not animate as a body part).
@@ -38,6 +44,16 @@ EDGE_DISTANCE = 96.0
 UNIFORM_BORDER = 0.6  # share of border pixels within BG_DISTANCE of B for "one colour"
 EDGE_PX = 2
 FIT_ROUNDS = 3  # least-squares fits of the gradient, each without the border pixels the last missed most
+# A backdrop (``_backdrop``), chosen on the example over sheets of paper and against the
+# corpus renders over plain colours, none of which it may fire on
+# (``benchmarks/bench_stage1.py --gate``):
+RIM_PX = (3.0, 6.0)  # the rim of what is left, px inside it (past the anti-aliased edge)
+BACKDROP_SOLID = 0.9  # share kept by an opening 1% of the image's longer side wide, at least
+BACKDROP_CONVEX = 0.9  # share of its edge on the background near its convex hull's, at least
+NEAR_HULL = 0.01  # "near": within this share of the image's longer side
+BACKDROP_CORNERS = 6  # corners of its convex hull, simplified to NEAR_HULL, at most (straight edges)
+BACKDROP_BEHIND = 0.6  # share of the rest inside its convex hull, at least
+BACKDROP_FIGURE = 0.1  # the rest's largest piece over all that the background left, at least
 
 
 @dataclass
@@ -71,7 +87,20 @@ def gate(image: np.ndarray, background_mask: np.ndarray | None = None) -> GateRe
     if bg.all():
         return GateResult(np.zeros_like(alpha), rgb.copy(), None,
                           ["the image is a single colour: no character found"])
-    return _split(rgb, bg, (b, dist))
+    found = _backdrop(rgb, bg, b)
+    if found is None:
+        return _split(rgb, bg, (b, dist))
+    sheet, hull = found
+    # completed apart, so the table's colour never bleeds into the sheet under the figure
+    field = np.where(hull[..., None], pull_push(rgb.astype(np.float64), sheet),
+                     pull_push(rgb.astype(np.float64), bg))
+    bg = bg | sheet
+    field[bg] = rgb[bg]
+    g = _split(rgb, bg, (field, np.linalg.norm(rgb - field, axis=-1)), field)
+    g.notes.append(f"a flat backdrop behind the character ({sheet.mean():.0%} of the image, "
+                   "colour " + "#%02x%02x%02x" % tuple(int(c) for c in np.median(rgb[sheet], 0))
+                   + ") is kept static with the background")
+    return g
 
 
 def _background_model(rgb: np.ndarray) -> np.ndarray | None:
@@ -104,7 +133,63 @@ def _background_model(rgb: np.ndarray) -> np.ndarray | None:
     return c[0] + c[1] * u + c[2] * v + c[3] * u * u + c[4] * u * v + c[5] * v * v
 
 
-def _split(rgb: np.ndarray, bg: np.ndarray, colour_model) -> GateResult:
+def _backdrop(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A flat-coloured backdrop (a sheet of paper, a card, a panel) inside what the
+    background ``bg`` leaves: (H, W) bool its visible pixels, with the anti-aliased seam
+    between it and the background (colours on the line from B to its colour S), and
+    (H, W) bool its convex hull (where it lies, seen or hidden); None when there is
+    none. ``b`` is the background colour, (3,) or (H, W, 3)."""
+    rest = (~bg).astype(np.uint8)
+    depth = cv2.distanceTransform(rest, cv2.DIST_L2, 5)
+    rim = (depth >= RIM_PX[0]) & (depth < RIM_PX[1])
+    if rim.sum() < 16:
+        return None
+    s = np.median(rgb[rim].astype(np.float64), axis=0)
+    near = (np.linalg.norm(rgb.astype(np.float64) - s, axis=-1) <= BG_DISTANCE) & (rest > 0)
+    if (near[rim]).mean() < UNIFORM_BORDER:
+        return None
+    _, labels = cv2.connectedComponents(near.astype(np.uint8), connectivity=4)
+    sheet = np.isin(labels, np.unique(labels[rim & near])) & near
+    side = max(rgb.shape[:2])
+    r = max(2, round(0.005 * side))
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    if (cv2.morphologyEx(sheet.astype(np.uint8), cv2.MORPH_OPEN, disk) > 0).sum() < BACKDROP_SOLID * sheet.sum():
+        return None  # thin: an outline, a stripe
+    corners = cv2.convexHull(np.argwhere(sheet)[:, ::-1].astype(np.int32))
+    if len(cv2.approxPolyDP(corners, NEAR_HULL * side, True)) > BACKDROP_CORNERS:
+        return None  # round: a body, a face, not a sheet
+    hull = np.zeros(bg.shape, np.uint8)
+    cv2.fillPoly(hull, [corners], 1)
+    # its pixels within the opening's width of the background: past a compressed seam
+    edge = sheet & (cv2.dilate(bg.astype(np.uint8), disk) > 0)
+    if not edge.any() or (cv2.distanceTransform(hull, cv2.DIST_L2, 5)[edge] <= NEAR_HULL * side).mean() < BACKDROP_CONVEX:
+        return None  # its outer edge is not convex: a garment, a cape, not a sheet
+    character = (rest > 0) & ~sheet
+    n, pieces, stats, _ = cv2.connectedComponentsWithStats(character.astype(np.uint8), connectivity=8)
+    if n < 2 or stats[1:, cv2.CC_STAT_AREA].max() < BACKDROP_FIGURE * rest.sum():
+        return None  # only small marks on it: a flat body with a face drawn on, not a figure
+    if (character & (hull > 0)).sum() < BACKDROP_BEHIND * character.sum():
+        return None  # the rest is not drawn over it
+    # the seam: pixels next to both that mix B and S
+    beside = cv2.dilate(sheet.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    seam = character & beside & (cv2.dilate(bg.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
+    bb = b if b.ndim == 1 else b[seam]
+    return sheet | _on_segment(rgb[seam].astype(np.float64), bb, s, seam), hull > 0
+
+
+def _on_segment(c: np.ndarray, b: np.ndarray, s: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels of ``where`` whose colours ``c`` (n, 3) lie within
+    ``BG_DISTANCE`` of the segment from ``b`` ((3,) or (n, 3)) to ``s`` (3,)."""
+    d = s - b
+    t = np.clip(((c - b) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-9), 0, 1)
+    out = np.zeros_like(where)
+    out[where] = np.linalg.norm(c - (b + t[..., None] * d), axis=-1) <= BG_DISTANCE
+    return out
+
+
+def _split(rgb: np.ndarray, bg: np.ndarray, colour_model, fill: np.ndarray | None = None) -> GateResult:
+    """``fill``: (H, W, 3) the background's colour everywhere, hidden pixels completed
+    (default: the pull-push fill of ``bg``)."""
     alpha = (~bg).astype(np.float64)
     colour = rgb.astype(np.float64)
     if colour_model is not None:
@@ -116,6 +201,8 @@ def _split(rgb: np.ndarray, bg: np.ndarray, colour_model) -> GateResult:
         b_rim = b if b.ndim == 1 else b[rim]
         colour[rim] = np.clip(b_rim + (colour[rim] - b_rim) / a[:, None], 0, 255)
     background = np.empty(rgb.shape[:2] + (4,), np.uint8)
-    background[..., :3] = np.round(pull_push(rgb.astype(np.float64), bg)).clip(0, 255)
+    if fill is None:
+        fill = pull_push(rgb.astype(np.float64), bg)
+    background[..., :3] = np.round(fill).clip(0, 255)
     background[..., 3] = 255
     return GateResult(alpha, np.round(colour).astype(np.uint8), background)
