@@ -16,13 +16,10 @@
   the character and a note says so (a learned decomposer may still find one).
 - A backdrop inside the image (the paper's limitation: a sheet of paper behind a chibi
   gets animated like a body part): once the background is off, if the rim of what is
-  left is again mostly one colour S, the large, solid, nearly convex region of colour S
-  joined to that rim, around which the rest is drawn, is a backdrop (``_backdrop``). It
-  joins the static background layer; the character's rim is unmixed from the
-  background's colour next to it (the pull-push fill of background and backdrop).
-
-``background_mask`` lets a learned decomposer supply its own non-character pixels (the
-paper's limitation: a sheet of paper behind a chibi must not animate as a body part).
+  left is again mostly one colour S, the solid, straight-edged, convex region of colour
+  S joined to that rim, with a figure drawn over it, is a backdrop (``_backdrop``). It
+  joins the static background layer, completed apart from the background; the
+  character's rim is unmixed from whichever of the two lies next to it.
 """
 
 from __future__ import annotations
@@ -67,14 +64,12 @@ class GateResult:
     notes: list[str] = field(default_factory=list)
 
 
-def gate(image: np.ndarray, background_mask: np.ndarray | None = None) -> GateResult:
+def gate(image: np.ndarray) -> GateResult:
     """Split ``image`` ((H, W, 4) uint8 straight alpha, canvas pixels)."""
     rgb = image[..., :3]
     alpha = image[..., 3].astype(np.float64) / 255.0
     if (image[..., 3] < 255).any():
         return GateResult(alpha, rgb.copy(), None)
-    if background_mask is not None:
-        return _split(rgb, background_mask.astype(bool), None)
     b = _background_model(rgb)
     if b is None:
         return GateResult(alpha, rgb.copy(), None, [
@@ -89,14 +84,14 @@ def gate(image: np.ndarray, background_mask: np.ndarray | None = None) -> GateRe
                           ["the image is a single colour: no character found"])
     found = _backdrop(rgb, bg, b)
     if found is None:
-        return _split(rgb, bg, (b, dist))
+        return _split(rgb, bg, b)
     sheet, hull = found
     # completed apart, so the table's colour never bleeds into the sheet under the figure
-    field = np.where(hull[..., None], pull_push(rgb.astype(np.float64), sheet),
-                     pull_push(rgb.astype(np.float64), bg))
+    fill = np.where(hull[..., None], pull_push(rgb.astype(np.float64), sheet),
+                    pull_push(rgb.astype(np.float64), bg))
     bg = bg | sheet
-    field[bg] = rgb[bg]
-    g = _split(rgb, bg, (field, np.linalg.norm(rgb - field, axis=-1)), field)
+    fill[bg] = rgb[bg]
+    g = _split(rgb, bg, fill, fill)
     g.notes.append(f"a flat backdrop behind the character ({sheet.mean():.0%} of the image, "
                    "colour " + "#%02x%02x%02x" % tuple(int(c) for c in np.median(rgb[sheet], 0))
                    + ") is kept static with the background")
@@ -165,7 +160,7 @@ def _backdrop(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray) -> tuple[np.ndarra
     if not edge.any() or (cv2.distanceTransform(hull, cv2.DIST_L2, 5)[edge] <= NEAR_HULL * side).mean() < BACKDROP_CONVEX:
         return None  # its outer edge is not convex: a garment, a cape, not a sheet
     character = (rest > 0) & ~sheet
-    n, pieces, stats, _ = cv2.connectedComponentsWithStats(character.astype(np.uint8), connectivity=8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(character.astype(np.uint8), connectivity=8)
     if n < 2 or stats[1:, cv2.CC_STAT_AREA].max() < BACKDROP_FIGURE * rest.sum():
         return None  # only small marks on it: a flat body with a face drawn on, not a figure
     if (character & (hull > 0)).sum() < BACKDROP_BEHIND * character.sum():
@@ -187,19 +182,19 @@ def _on_segment(c: np.ndarray, b: np.ndarray, s: np.ndarray, where: np.ndarray) 
     return out
 
 
-def _split(rgb: np.ndarray, bg: np.ndarray, colour_model, fill: np.ndarray | None = None) -> GateResult:
-    """``fill``: (H, W, 3) the background's colour everywhere, hidden pixels completed
-    (default: the pull-push fill of ``bg``)."""
+def _split(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray, fill: np.ndarray | None = None) -> GateResult:
+    """The character is everything but ``bg``; its 2-px rim gets a soft alpha from its
+    colour distance to the background colour ``b`` ((3,) or (H, W, 3)) and is unmixed
+    from it. ``fill``: (H, W, 3) the background's colour everywhere, hidden pixels
+    completed (default: the pull-push fill of ``bg``)."""
     alpha = (~bg).astype(np.float64)
     colour = rgb.astype(np.float64)
-    if colour_model is not None:
-        b, dist = colour_model
-        ring = cv2.dilate(bg.astype(np.uint8), np.ones((2 * EDGE_PX + 1,) * 2, np.uint8)) > 0
-        rim = ring & ~bg
-        a = np.clip(dist[rim] / EDGE_DISTANCE, 1.0 / 255.0, 1.0)
-        alpha[rim] = a
-        b_rim = b if b.ndim == 1 else b[rim]
-        colour[rim] = np.clip(b_rim + (colour[rim] - b_rim) / a[:, None], 0, 255)
+    ring = cv2.dilate(bg.astype(np.uint8), np.ones((2 * EDGE_PX + 1,) * 2, np.uint8)) > 0
+    rim = ring & ~bg
+    b_rim = b if b.ndim == 1 else b[rim]
+    a = np.clip(np.linalg.norm(colour[rim] - b_rim, axis=-1) / EDGE_DISTANCE, 1.0 / 255.0, 1.0)
+    alpha[rim] = a
+    colour[rim] = np.clip(b_rim + (colour[rim] - b_rim) / a[:, None], 0, 255)
     background = np.empty(rgb.shape[:2] + (4,), np.uint8)
     if fill is None:
         fill = pull_push(rgb.astype(np.float64), bg)
