@@ -169,18 +169,19 @@ def test_gate_finds_no_backdrop_behind_a_real_character(samples_dir):
     """Rendered Live2D characters over a plain colour have no backdrop (the benchmark
     counts 0 false backdrops over all the samples, four colours, PNG and JPEG). The white
     cat is the hard case: its flat white body fills most of it, with the rest drawn on
-    it; its edge is not straight (a first version of the peel took it for a sheet)."""
+    it; at this pose, as a JPEG over beige, a first version of the peel (no corner test,
+    the convexity measured only on pixels touching the background) took it for a sheet."""
     import io
 
     from bunraku.corpus import find_models, load_source
     from bunraku.corpus.convert import to_rig
+    from bunraku.decompose.learned.corpus import random_pose
     from bunraku.render import render
 
-    turned = {"ParamAngleX": 25.4, "ParamAngleY": 4.1, "ParamEyeROpen": 0.04, "ParamBodyAngleY": 20.2}
     for folder, colour in (("Hiyori", (255, 255, 255)), ("Hiyori", (40, 90, 160)), ("tororo", (230, 200, 180))):
         (model,) = [m for m in find_models(samples_dir / folder) if m.name.endswith(".model3.json")]
         rig, _ = to_rig(load_source(model), max_size=512)
-        for values in (rig.rest_values(), rig.rest_values() | turned):
+        for values in (rig.rest_values(), random_pose(rig, np.random.default_rng([7, 27]))):
             buf = io.BytesIO()
             Image.fromarray(render(rig, values, size=512, background=colour)[..., :3]).save(buf, "JPEG", quality=90)
             shot = np.array(Image.open(buf))
