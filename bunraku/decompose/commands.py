@@ -33,7 +33,9 @@ def register(sub) -> None:
         help="split an illustration into ordered RGBA layers (Stage 1)",
         description="Split a flat illustration into ordered RGBA layers with taxonomy "
         "classes, written as NNNN.png + stack.json (read back by every command that takes "
-        "layered input). A PSD or a folder of PNGs is read as it is layered.",
+        "layered input). A plain or smooth-gradient background, with a flat backdrop inside "
+        "it (a sheet of paper behind the character), becomes one static layer. A PSD or a "
+        "folder of PNGs is read as it is layered.",
     )
     p.add_argument("input", help="image file (PNG, JPEG, WebP ...), layered .psd, or PNG folder")
     p.add_argument("-o", "--output", required=True, metavar="STACK_DIR", help="output folder")
