@@ -74,7 +74,8 @@ def gate(image: np.ndarray) -> GateResult:
     if b is None:
         return GateResult(alpha, rgb.copy(), None, [
             "the background is neither one colour nor a smooth gradient: it is kept as part of the character"])
-    dist = np.linalg.norm(rgb.astype(np.float64) - b, axis=-1)
+    rgbf = rgb.astype(np.float64)  # once: at the pixel limit each copy is 400 MB
+    dist = np.linalg.norm(rgbf - b, axis=-1)
     near = (dist <= BG_DISTANCE).astype(np.uint8)
     _, labels = cv2.connectedComponents(near, connectivity=4)
     edge_labels = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
@@ -82,15 +83,14 @@ def gate(image: np.ndarray) -> GateResult:
     if bg.all():
         return GateResult(np.zeros_like(alpha), rgb.copy(), None,
                           ["the image is a single colour: no character found"])
-    found = _backdrop(rgb, bg, b)
+    found = _backdrop(rgbf, bg, b)
     if found is None:
         return _split(rgb, bg, b)
     sheet, hull = found
     # completed apart, so the table's colour never bleeds into the sheet under the figure
-    fill = np.where(hull[..., None], pull_push(rgb.astype(np.float64), sheet),
-                    pull_push(rgb.astype(np.float64), bg))
+    fill = np.where(hull[..., None], pull_push(rgbf, sheet), pull_push(rgbf, bg))
     bg = bg | sheet
-    fill[bg] = rgb[bg]
+    fill[bg] = rgbf[bg]
     g = _split(rgb, bg, fill, fill)
     g.notes.append(f"a flat backdrop behind the character ({sheet.mean():.0%} of the image, "
                    "colour " + "#%02x%02x%02x" % tuple(int(c) for c in np.median(rgb[sheet], 0))
@@ -133,14 +133,15 @@ def _backdrop(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray) -> tuple[np.ndarra
     background ``bg`` leaves: (H, W) bool its visible pixels, with the anti-aliased seam
     between it and the background (colours on the line from B to its colour S), and
     (H, W) bool its convex hull (where it lies, seen or hidden); None when there is
-    none. ``b`` is the background colour, (3,) or (H, W, 3)."""
+    none. ``rgb`` (H, W, 3) float64 on the 0-255 scale; ``b`` the background colour, (3,)
+    or (H, W, 3)."""
     rest = (~bg).astype(np.uint8)
     depth = cv2.distanceTransform(rest, cv2.DIST_L2, 5)
     rim = (depth >= RIM_PX[0]) & (depth < RIM_PX[1])
     if rim.sum() < 16:
         return None
-    s = np.median(rgb[rim].astype(np.float64), axis=0)
-    near = (np.linalg.norm(rgb.astype(np.float64) - s, axis=-1) <= BG_DISTANCE) & (rest > 0)
+    s = np.median(rgb[rim], axis=0)
+    near = (np.linalg.norm(rgb - s, axis=-1) <= BG_DISTANCE) & (rest > 0)
     if (near[rim]).mean() < UNIFORM_BORDER:
         return None
     _, labels = cv2.connectedComponents(near.astype(np.uint8), connectivity=4)
@@ -169,7 +170,7 @@ def _backdrop(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray) -> tuple[np.ndarra
     beside = cv2.dilate(sheet.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     seam = character & beside & (cv2.dilate(bg.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
     bb = b if b.ndim == 1 else b[seam]
-    return sheet | _on_segment(rgb[seam].astype(np.float64), bb, s, seam), hull > 0
+    return sheet | _on_segment(rgb[seam], bb, s, seam), hull > 0
 
 
 def _on_segment(c: np.ndarray, b: np.ndarray, s: np.ndarray, where: np.ndarray) -> np.ndarray:
@@ -189,6 +190,8 @@ def _split(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray, fill: np.ndarray | No
     completed (default: the pull-push fill of ``bg``)."""
     alpha = (~bg).astype(np.float64)
     colour = rgb.astype(np.float64)
+    if fill is None:  # before the rim is unmixed: the fill reads the image as it is
+        fill = pull_push(colour, bg)
     ring = cv2.dilate(bg.astype(np.uint8), np.ones((2 * EDGE_PX + 1,) * 2, np.uint8)) > 0
     rim = ring & ~bg
     b_rim = b if b.ndim == 1 else b[rim]
@@ -196,8 +199,6 @@ def _split(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray, fill: np.ndarray | No
     alpha[rim] = a
     colour[rim] = np.clip(b_rim + (colour[rim] - b_rim) / a[:, None], 0, 255)
     background = np.empty(rgb.shape[:2] + (4,), np.uint8)
-    if fill is None:
-        fill = pull_push(rgb.astype(np.float64), bg)
     background[..., :3] = np.round(fill).clip(0, 255)
     background[..., 3] = 255
     return GateResult(alpha, np.round(colour).astype(np.uint8), background)
