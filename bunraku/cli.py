@@ -9,8 +9,6 @@ import sys
 
 from bunraku import __version__
 from bunraku.errors import UserError
-from bunraku.rig.bundle import BundleError
-from bunraku.rig.pose import UnknownParameterError
 
 COMMAND_MODULES = [  # the order of `bunraku --help`: the main job first
     "bunraku.animate.commands",  # rig, animate
@@ -44,8 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (UserError, BundleError, UnknownParameterError) as e:
-        msg = str(e) if not isinstance(e, KeyError) else e.__str__()
+    except UserError as e:
+        msg = str(e)
         print(f"bunraku: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -22,6 +22,7 @@ import numpy as np
 from PIL import Image
 
 from bunraku import __version__
+from bunraku.errors import UserError
 from bunraku.rig.model import Canvas, Layer, Mesh, Parameter, Rig, RigError, Track, validate
 
 FORMAT_VERSION = 1
@@ -31,7 +32,7 @@ _DTYPES = {"float32": np.dtype("<f4"), "uint32": np.dtype("<u4")}
 _ALIGN = 8
 
 
-class BundleError(ValueError):
+class BundleError(UserError, ValueError):
     """A bundle that cannot be read or written; ``str()`` is one user-facing sentence."""
 
     def __init__(self, path: Path | str, message: str):

@@ -13,10 +13,11 @@ from typing import Mapping
 
 import numpy as np
 
+from bunraku.errors import UserError
 from bunraku.rig.model import Rig
 
 
-class UnknownParameterError(KeyError):
+class UnknownParameterError(UserError, KeyError):
     def __init__(self, pid: str, known: list[str]):
         super().__init__(pid)
         self.pid = pid
