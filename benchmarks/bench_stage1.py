@@ -33,7 +33,7 @@ from _util import median_time  # noqa: E402
 
 from bunraku.bench.stage1 import aggregate_stage1, composite, score_stage1  # noqa: E402
 from bunraku.decompose.learned import LearnedDecomposer  # noqa: E402
-from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, import_samples, random_pose  # noqa: E402
+from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples, random_pose  # noqa: E402
 from bunraku.decompose.single import SingleLayerDecomposer  # noqa: E402
 from bunraku.decompose.stack import LayerStack  # noqa: E402
 from bunraku.render import render  # noqa: E402

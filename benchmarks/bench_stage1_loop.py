@@ -48,12 +48,12 @@ sys.path.insert(0, str(REPO))
 from _util import median_time  # noqa: E402
 
 from bunraku.animate.checkpoint import load as load_checkpoint  # noqa: E402
-from bunraku.animate.commands import PREVIEW_PARAMS, rig_from_stack, run_animate  # noqa: E402
+from bunraku.pipeline import PREVIEW_PARAMS, animate_to_bundle, rig_from_stack  # noqa: E402
 from bunraku.animate.infer import animate_rig  # noqa: E402
-from bunraku.bench.image import psnr, ssim  # noqa: E402
+from bunraku.render.compare import psnr, ssim  # noqa: E402
 from bunraku.decompose.flat import decompose_image, make_decomposer  # noqa: E402
 from bunraku.decompose.learned import LearnedDecomposer  # noqa: E402
-from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, import_samples  # noqa: E402
+from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples  # noqa: E402
 from bunraku.decompose import write_stack  # noqa: E402
 from bunraku.render import loop_values, render, render_frames  # noqa: E402
 
@@ -169,10 +169,10 @@ def _timing(cr, ckpt) -> dict:
         layers = Path(tmp) / "layers"
         write_stack(gt_stack(cr.rig, cr.rig.rest_values(), 1024), layers)
         out = {"image": f"{image.shape[1]}x{image.shape[0]}"}
-        runs = itertools.count()  # each run writes a new bundle (run_animate never overwrites)
+        runs = itertools.count()  # each run writes a new bundle (animate_to_bundle never overwrites)
         for name, src in (("flat illustration (Stage 1 + 2)", png), ("true layers (Stage 2 only)", layers)):
             out[name] = round(median_time(
-                lambda: run_animate(src, Path(tmp) / f"{src.stem}{next(runs)}.bunraku", ckpt.path),
+                lambda: animate_to_bundle(src, Path(tmp) / f"{src.stem}{next(runs)}.bunraku", ckpt.path),
                 repeat=3, warmup=0), 2)
     out["ratio flat / layers"] = round(out["flat illustration (Stage 1 + 2)"] / out["true layers (Stage 2 only)"], 2)
     return out

@@ -28,7 +28,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from _util import median_time  # noqa: E402
 
-from bunraku.train.eval import MOVE_GATE  # noqa: E402
+from bunraku.animate.data import MOVE_GATE  # noqa: E402
 
 TARGET_S = 1.0
 PAPER_GPU_TOTAL_S = 1.39
@@ -92,11 +92,11 @@ def main() -> int:
 
     from bunraku.animate.appearance import FeatureCache, get_encoder
     from bunraku.animate.checkpoint import load
-    from bunraku.animate.commands import rig_from_stack
+    from bunraku.pipeline import rig_from_stack
     from bunraku.animate.infer import animate_rig, keypose_plan, predict_passes
     from bunraku.animate.model import KeyposeTransformer, ModelConfig
     from bunraku.rig.bundle import save
-    from bunraku.train.dataset import character_from_rig
+    from bunraku.animate.data import character_from_rig
 
     torch.set_num_threads(2)
     stack = nineteen_layer_stack()

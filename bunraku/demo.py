@@ -1,9 +1,9 @@
 """`make demo`: the main job on the built-in example, outputs under ``out/``.
 
-1. ``bunraku rig`` on the example's layered PSD: mesh every layer from its alpha, predict
+1. The main job (``bunraku.pipeline``, what ``bunraku rig`` runs) on the example's layered PSD: mesh every layer from its alpha, predict
    the 8-parameter keypose tracks with the shipped Stage 2 checkpoint, write the bundle
    and a preview loop.
-2. ``bunraku rig`` on the example flattened to one PNG: Stage 1 (the CPU decomposer)
+2. The same on the example flattened to one PNG: Stage 1 (the CPU decomposer)
    first, then the same.
 3. The hand-authored example rig's paper-style 24-frame face and body Angle X loops and a
    contact sheet of key poses, for comparison.
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bunraku.cli import main as cli
 from bunraku.example import example_bundle_path, example_flat_png_path, example_psd_path
+from bunraku.pipeline import animate_to_bundle, write_preview
 from bunraku.render import Renderer, loop_values, render_frames, write_animation, write_png
 from bunraku.rig import load
 
@@ -47,9 +47,10 @@ def main() -> int:
     written = []
     for name, src in (("psd", example_psd_path()), ("flat", example_flat_png_path())):
         bundle, preview = OUT / f"example-{name}.bunraku", OUT / f"example-{name}-preview.mp4"
-        rc = cli(["rig", str(src), "-o", str(bundle), "--preview", str(preview), "--force"])
-        if rc:
-            return rc
+        rig, notes = animate_to_bundle(src, bundle, force=True)
+        for n in notes:
+            print(f"note: {n}")
+        write_preview(rig, preview, overwrite=True, progress=lambda it, name=name: tqdm(it, desc=f"preview {name}", unit="frame"))
         written += [bundle, preview, _sheet(bundle, OUT / f"example-{name}-poses.png")]
 
     rig = load(example_bundle_path())

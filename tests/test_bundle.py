@@ -10,6 +10,8 @@ import jsonschema
 import numpy as np
 import pytest
 
+from bunraku.errors import OutputExistsError
+
 from bunraku.example import build_example_rig, example_bundle_path
 from bunraku.rig import BundleError, load, save
 from bunraku.rig.bundle import schema
@@ -51,7 +53,7 @@ def test_rig_json_matches_schema():
 def test_refuses_to_overwrite(tmp_path):
     rig = build_example_rig()
     save(rig, tmp_path / "x.bunraku")
-    with pytest.raises(BundleError, match="already exists"):
+    with pytest.raises(OutputExistsError, match="already exists"):
         save(rig, tmp_path / "x.bunraku")
     save(rig, tmp_path / "x.bunraku", overwrite=True)
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp dirs left

@@ -175,7 +175,7 @@ def test_gate_finds_no_backdrop_behind_a_real_character(samples_dir):
 
     from bunraku.corpus import find_models, load_source
     from bunraku.corpus.convert import to_rig
-    from bunraku.decompose.learned.corpus import random_pose
+    from bunraku.train.stage1.corpus import random_pose
     from bunraku.render import render
 
     for folder, colour in (("Hiyori", (255, 255, 255)), ("Hiyori", (40, 90, 160)), ("tororo", (230, 200, 180))):

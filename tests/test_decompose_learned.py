@@ -157,8 +157,8 @@ def test_shipped_weights_on_the_example():
 def test_ground_truth_stack_recomposes_the_render(samples_dir, folder):
     from bunraku.corpus import find_models, load_source
     from bunraku.corpus.convert import to_rig
-    from bunraku.decompose.learned.corpus import gt_stack, random_pose
-    from bunraku.bench.image import psnr
+    from bunraku.train.stage1.corpus import gt_stack, random_pose
+    from bunraku.render.compare import psnr
     from bunraku.render import render
 
     (model,) = [m for m in find_models(samples_dir / folder) if m.name.endswith(".model3.json")]

@@ -17,7 +17,8 @@ from bunraku.edit.write import edited_files
 from bunraku.errors import UserError
 from bunraku.example import example_bundle_path
 from bunraku.rig import load
-from bunraku.rig.bundle import encode_png, rig_to_files, texture_paths, write_tree_atomic
+from bunraku.fsio import write_tree as write_tree_atomic
+from bunraku.rig.bundle import encode_png, rig_to_files, texture_paths
 
 
 @pytest.fixture(scope="module")
@@ -323,7 +324,7 @@ def test_preview_sheet(src, rig, tmp_path, capsys):
 
 
 def test_cli_refuses_to_write_an_edit_that_fails_verification(src, tmp_path, capsys, monkeypatch):
-    import bunraku.edit.commands as cmd
+    import bunraku.cli.edit as cmd
 
     real = cmd.edited_files
 

@@ -9,11 +9,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bunraku.animate import baselines as B
+from bunraku.train import baselines as B
 from bunraku.animate.model import ModelConfig
 from bunraku.rig.parameters import VOCAB_8
-from bunraku.train.dataset import Character, Record, character_from_rig, read_pack, write_pack
-from bunraku.train.eval import MOVE_GATE, evaluate, kfold, score_record, summarise
+from bunraku.animate.data import Character, Record, character_from_rig
+from bunraku.train.pack import read_pack, write_pack
+from bunraku.animate.data import MOVE_GATE
+from bunraku.bench.stage2 import evaluate, score_record, summarise
+from bunraku.train.eval import kfold
 from bunraku.train.loop import TrainConfig, train
 
 
@@ -61,7 +64,7 @@ def test_metric_conventions():
 
 
 def test_summary_is_per_character_then_over_characters():
-    from bunraku.train.eval import Triple
+    from bunraku.bench.stage2 import Triple
 
     ts = [Triple("a", 0, "P", 1.0, 1.0, 1.0, 1.0, 5), Triple("a", 1, "P", 1.0, 0.0, 0.0, 1.0, 500),
           Triple("b", 0, "P", 1.0, 0.9, 0.9, 2.0, 1)]
@@ -98,7 +101,7 @@ def test_area_weighted_cosine_is_nearly_density_invariant(example_rig):
     """Re-meshing every layer from 40 to 400 generated vertices (ground truth transferred
     from the artist mesh) moves the plain cosine several times more than the
     area-weighted one (measured 0.0132 against 0.0019 for the class-mean predictor)."""
-    from bunraku.corpus.pack import generated_mesh_rig
+    from bunraku.train.pack import generated_mesh_rig
 
     art = character_from_rig(example_rig, "ex", np.zeros((len(example_rig.layers), 4), np.float32))
     pred = B.ClassMean().fit([art])
@@ -143,7 +146,7 @@ def test_pack_round_trip(tmp_path, example_char):
 def test_a_second_packs_copy_of_a_file_trains_but_is_never_scored(tmp_path, example_char):
     """The same character packed with artist and with generated meshes: its second copy
     is a training-only copy, so CV scores the file once, and its fold never trains on it."""
-    from bunraku.train.commands import load_packs
+    from bunraku.cli.train import load_packs
 
     other = dataclasses.replace(example_char, name="other", group="other")
     write_pack(tmp_path / "a", [example_char, other], "enc", "artist", {})
@@ -167,7 +170,7 @@ def test_records_are_measured_from_the_neutral_pose(samples_dir):
     from bunraku.corpus import find_models, load_source
     from bunraku.corpus.convert import to_rig
     from bunraku.rig.pose import pose
-    from bunraku.train.dataset import neutral_values, rig_records
+    from bunraku.animate.data import neutral_values, rig_records
 
     (model,) = find_models(samples_dir / "izumi")
     rig, _ = to_rig(load_source(model), max_size=256)
@@ -243,7 +246,7 @@ def test_motion_prior_is_the_class_mean_and_travels_with_the_checkpoint(tmp_path
     from bunraku.animate.checkpoint import PRIOR, load, save
     from bunraku.animate.prior import MotionPrior
     from bunraku.errors import UserError
-    from bunraku.train.eval import ModelPredictor
+    from bunraku.bench.stage2 import ModelPredictor
 
     c = example_char
     prior = MotionPrior.fit([c])

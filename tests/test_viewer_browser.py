@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from bunraku.bench.image import psnr
+from bunraku.render.compare import psnr
 from bunraku.example import example_bundle_path
 from bunraku.render import Renderer
 from bunraku.render.textures import downsample2, premultiply

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from bunraku.errors import UserError
+from bunraku.fsio import write_file
 
 TILE = 128
 #: Content threshold for the crop box, the same α > 4 (of 255) the generated mesh uses.
@@ -163,10 +164,7 @@ class FeatureCache:
             for i, f in zip(todo, feats):
                 out[i] = f
                 if self.directory:
-                    self.directory.mkdir(parents=True, exist_ok=True)
-                    tmp = self.directory / f".{keys[i]}.tmp.npy"
-                    np.save(tmp, f)
-                    tmp.replace(self.directory / f"{keys[i]}.npy")
+                    write_file(self.directory / f"{keys[i]}.npy", lambda p, f=f: np.save(p, f), overwrite=True)
         for k, f in zip(keys, out):
             self._mem[k] = f
             self._mem.move_to_end(k)

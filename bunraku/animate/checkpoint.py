@@ -31,6 +31,7 @@ from safetensors.torch import load_file, save_file
 from bunraku.animate.model import KeyposeEnsemble, KeyposeTransformer, ModelConfig
 from bunraku.animate.prior import MotionPrior
 from bunraku.errors import UserError
+from bunraku.fsio import atomic_dir
 
 WEIGHTS = "model.safetensors"
 VOCAB = "vocab.json"
@@ -59,16 +60,15 @@ def save(
     extra: dict | None = None,
     card: str | None = None,
     overwrite: bool = False,
+    files: dict[str, bytes] | None = None,
 ) -> Path:
-    """Write a checkpoint directory atomically (temp dir, then rename)."""
+    """Write a checkpoint directory atomically (``bunraku.fsio``; with ``overwrite`` it
+    replaces only a previous checkpoint). ``files``: more {name: bytes} to put in it
+    (training logs)."""
     path = Path(path)
-    if path.exists() and not overwrite:
-        raise UserError(f"{path}: already exists (pass --force to replace it)")
     if len(vocab) != model.cfg.vocab_size:
         raise ValueError(f"vocabulary has {len(vocab)} ids, model expects {model.cfg.vocab_size}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-    try:
+    with atomic_dir(path, overwrite, kind="checkpoint") as tmp:
         tensors = {k: v.detach().to("cpu", torch.float32).contiguous() for k, v in model.state_dict().items()}
         save_file(tensors, str(tmp / WEIGHTS))
         (tmp / VOCAB).write_text(json.dumps(list(vocab), indent=1) + "\n")
@@ -82,12 +82,8 @@ def save(
             if model.prior is None:
                 raise ValueError("the model takes a motion prior but has none fitted")
             (tmp / PRIOR).write_text(model.prior.to_json())
-        if path.exists():
-            shutil.rmtree(path)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
+        for name, data in (files or {}).items():
+            (tmp / name).write_bytes(data)
     return path
 
 

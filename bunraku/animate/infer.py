@@ -19,7 +19,7 @@ from bunraku.animate.checkpoint import Checkpoint
 from bunraku.animate.model import KeyposeTransformer, displacement
 from bunraku.rig.model import Parameter, Rig, Track
 from bunraku.rig.parameters import STANDARD, canonical_id
-from bunraku.train.dataset import MODEL_INPUTS, Character, character_from_rig, collate, make_sample
+from bunraku.animate.data import MODEL_INPUTS, Character, character_from_rig, collate, make_sample
 
 
 def device_for(name: str | None = None) -> torch.device:
@@ -106,7 +106,7 @@ def animate_rig(
     passes, where = [], []
     for pid, p, keys in plan:
         for k in keys:
-            passes.append((pid, 2.0 * (k - p.min) / (p.max - p.min) - 1.0))
+            passes.append((pid, p.unit(k)))
             where.append((pid, k))
     preds = predict_passes(ckpt.model, ckpt.vocab, character, passes, bf16=bf16)
     t2 = time.perf_counter()

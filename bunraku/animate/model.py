@@ -325,7 +325,7 @@ class KeyposeEnsemble(nn.Module):
 
 #: Floor on a layer's peak amplitude a_i (frame units) before the log in the loss, so a
 #: layer the artist leaves still has a finite target; 100× below the metric's moving-vertex
-#: gate (``bunraku.train.eval.MOVE_GATE``), so it never marks a scored vertex.
+#: gate (``bunraku.animate.data.MOVE_GATE``), so it never marks a scored vertex.
 AMPLITUDE_FLOOR = 1e-4
 
 

@@ -1,12 +1,12 @@
 """The class-mean motion prior: what the training rigs do on average to a layer of a given
 taxonomy subclass in a given part of the canvas, per (parameter, keypose).
 
-It is the ``ClassMean`` baseline's table (``bunraku.animate.baselines``), kept as plain
+It is the ``ClassMean`` baseline's table (``bunraku.train.baselines``), kept as plain
 data so that a model can take it as an input (``ModelConfig.motion_prior``: the network
 then learns what a character does *differently* from the average rig, instead of
 rediscovering the average from ~20 characters) and a checkpoint can carry it
 (``prior.json``). Vectors are mean displacements in shared-frame units over the moving
-vertices (``bunraku.train.eval.MOVE_GATE``) of the training characters, pooled per
+vertices (``bunraku.animate.data.MOVE_GATE``) of the training characters, pooled per
 (parameter, key rounded to 0.01, subclass, 3 × 3 canvas region of the layer centre),
 backing off to (parameter, key, subclass), (parameter, key, class), then the
 (parameter, key) mean direction times the mean norm.
@@ -18,14 +18,9 @@ import json
 
 import numpy as np
 
+# The metric's moving-vertex gate, so the prior averages exactly the scored vertices.
+from bunraku.animate.data import MOVE_GATE
 from bunraku.rig.taxonomy import class_of
-
-#: Moving-vertex gate of the metric, so the prior averages exactly the scored vertices.
-from bunraku.train.eval import MOVE_GATE
-
-#: Prior vectors are divided by this (frame units) before they enter the model, so a
-#: typical head-turn offset (~0.05) is an input of ~1.
-PRIOR_SCALE = 0.05
 
 FORMAT = "bunraku-motion-prior"
 
@@ -49,7 +44,7 @@ class MotionPrior:
 
     @classmethod
     def fit(cls, characters, params: list[str] | None = None) -> "MotionPrior":
-        """Pool the records of ``characters`` (``bunraku.train.dataset.Character``), only
+        """Pool the records of ``characters`` (``bunraku.animate.data.Character``), only
         those of ``params`` when given (a model's vocabulary: the rest is never looked up)."""
         acc: dict[tuple, list] = {}
         const: dict[tuple, list] = {}

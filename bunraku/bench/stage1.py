@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from bunraku.bench.image import psnr, ssim
+from bunraku.render.compare import psnr, ssim
 from bunraku.decompose.stack import LayerStack
 
 EPS = 1e-8

@@ -1,5 +1,9 @@
-"""The ``bunraku`` command. Each subcommand lives in the module of the package that owns
-it (``bunraku/<pkg>/commands.py`` with a ``register(subparsers)`` function)."""
+"""The ``bunraku`` command. It only parses arguments and prints: each group of subcommands
+is a module of this package with a ``register(subparsers)`` function, which calls the
+library (``bunraku.pipeline`` for the main job) and reports what was written.
+
+A ``UserError`` anywhere becomes one line on stderr and exit status 2; an
+``OutputExistsError`` gets the ``--force`` hint here, once."""
 
 from __future__ import annotations
 
@@ -8,20 +12,19 @@ import importlib
 import sys
 
 from bunraku import __version__
-from bunraku.errors import UserError
+from bunraku.errors import OutputExistsError, UserError
 
 COMMAND_MODULES = [  # the order of `bunraku --help`: the main job first
-    "bunraku.animate.commands",  # rig, animate
-    "bunraku.decompose.commands",
-    "bunraku.mesh.commands",
-    "bunraku.render.commands",
-    "bunraku.viewer.commands",
-    "bunraku.edit.commands",
-    "bunraku.export.commands",
-    "bunraku.rig.commands",  # info, pose
-    "bunraku.corpus.commands",
-    "bunraku.corpus.pack",
-    "bunraku.train.commands",
+    "bunraku.cli.animate",  # rig, animate
+    "bunraku.cli.decompose",
+    "bunraku.cli.mesh",
+    "bunraku.cli.render",  # render, loop
+    "bunraku.cli.viewer",
+    "bunraku.cli.edit",
+    "bunraku.cli.export",
+    "bunraku.cli.rig",  # info, pose
+    "bunraku.cli.corpus",  # import, corpus fetch / pack
+    "bunraku.cli.train",  # train, eval
 ]
 
 
@@ -43,7 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except UserError as e:
-        msg = str(e)
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        if isinstance(e, OutputExistsError):
+            msg += " (pass --force to replace it)"
         print(f"bunraku: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

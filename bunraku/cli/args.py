@@ -1,4 +1,4 @@
-"""Small helpers shared by subcommands: parsing ``--set P=V`` and loading bundles."""
+"""Argument helpers shared by subcommands: parsing ``--set P=V`` and loading bundles."""
 
 from __future__ import annotations
 
@@ -32,11 +32,3 @@ def add_set_option(p: argparse.ArgumentParser) -> None:
 
 def load_bundle(path: str | Path) -> Rig:
     return load(path)
-
-
-def check_output(path: str | Path, force: bool) -> Path:
-    """Refuse to overwrite an existing output unless --force."""
-    p = Path(path)
-    if p.exists() and not force:
-        raise UserError(f"{p}: already exists (pass --force to replace it)")
-    return p

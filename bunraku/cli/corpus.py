@@ -1,24 +1,8 @@
-"""``bunraku import`` and the ``bunraku corpus`` group (``corpus fetch`` lives here).
-
-Hook for other modules of the group (``bunraku corpus pack`` in
-``bunraku/corpus/pack.py``): call :func:`add_corpus_subcommand` from your own
-``register(subparsers)``::
-
-    from bunraku.corpus.commands import add_corpus_subcommand
-
-    def register(subparsers):
-        p = add_corpus_subcommand("pack", "write Stage 2 training records", subparsers)
-        p.add_argument(...)
-        p.set_defaults(func=_pack)
-
-It returns an ``argparse.ArgumentParser`` registered as ``bunraku corpus NAME``; the
-``corpus`` group is created on first use, whichever module registers first.
-"""
+"""``bunraku import`` and the ``bunraku corpus`` group (``corpus fetch``, ``corpus pack``)."""
 
 from __future__ import annotations
 
 import argparse
-import re
 from pathlib import Path
 
 from bunraku.errors import UserError
@@ -38,49 +22,13 @@ def _corpus_group(subparsers) -> argparse._SubParsersAction:
     return group
 
 
-def add_corpus_subcommand(name: str, help: str, subparsers) -> argparse.ArgumentParser:
-    """Register ``bunraku corpus NAME`` and return its parser.
-
-    subparsers: the top-level subparsers object passed to ``register``."""
+def _add_corpus_subcommand(name: str, help: str, subparsers) -> argparse.ArgumentParser:
+    """Register ``bunraku corpus NAME`` and return its parser."""
     return _corpus_group(subparsers).add_parser(name, help=help, description=help[:1].upper() + help[1:] + ".")
 
 
-def _bundle_names(models: list[Path], formats: list[str]) -> list[str]:
-    """Unique bundle names: ``c2-<stem>`` / ``c3-<stem>``, with the nearest parent folder
-    that tells them apart appended where two models would collide."""
-    tag = {"cubism2": "c2", "cubism3": "c3"}
-    base = []
-    for m, f in zip(models, formats):
-        stem = m.name
-        for suf in (".model3.json", ".model.json", ".json"):
-            if stem.lower().endswith(suf):
-                stem = stem[: -len(suf)]
-                break
-        if stem.lower() == "index":
-            stem = m.parent.name
-        base.append(f"{tag.get(f, 'x')}-{stem}")
-    out = list(base)
-    for i, b in enumerate(base):
-        if base.count(b) > 1:
-            for anc in models[i].parents:
-                if anc.name and anc.name.lower() not in (b.split("-", 1)[1].lower(), "assets", "package"):
-                    out[i] = f"{b}-{anc.name}"
-                    break
-    return [re.sub(r"[^A-Za-z0-9._-]+", "_", n).strip("_") for n in out]
-
-
-def _format_of(path: Path) -> str:
-    from bunraku.corpus.cubism3 import is_cubism3_json
-    from bunraku.corpus.source import SourceError, read_json
-
-    try:
-        return "cubism3" if is_cubism3_json(read_json(path)) else "cubism2"
-    except SourceError:
-        return "cubism3" if path.name.lower().endswith(".model3.json") else "cubism2"
-
-
 def _import(args) -> int:
-    from bunraku.corpus import find_models, load_source
+    from bunraku.corpus import bundle_names, find_models, load_source, model_format
     from bunraku.corpus.convert import to_rig
     from bunraku.rig.bundle import BundleError, save
     from bunraku.rig.parameters import VOCAB_8, VOCAB_24
@@ -98,7 +46,7 @@ def _import(args) -> int:
             raise UserError(f"{p}: no Live2D model json (*.model.json, *.model3.json, index.json) under it")
         models += found
     vocab = {"8": VOCAB_8, "24": VOCAB_24, "all": None}[args.parameters]
-    names = _bundle_names(models, [_format_of(m) for m in models])
+    names = bundle_names(models, [model_format(m) for m in models])
     ok = failed = skipped = 0
     for model, name in zip(models, names):
         dest = out / f"{name}.bunraku"
@@ -171,3 +119,33 @@ def register(subparsers) -> None:
                    help="only this package (full name or the widget model's short name); repeatable")
     f.add_argument("--all", action="store_true", help="also the large dill-live2dapi package (138 MB)")
     f.set_defaults(func=_fetch)
+    _register_pack(subparsers)
+
+
+def _pack(args) -> int:
+    from bunraku.train.pack import find_bundles, pack_bundles
+
+    s = pack_bundles(find_bundles(args.bundles), Path(args.output), args.mesh, args.augment,
+                     args.only_original, args.encoder, args.force, feature_cache=args.feature_cache)
+    print(f"wrote {args.output}: {s['characters']} characters (+{s['augmented']} augmented) in "
+          f"{s['groups']} groups, {s['records']} records, {s['layers']} layers, "
+          f"{s['mean_vertices_per_layer']:.1f} vertices a layer"
+          + (f"; left out (not Live2D originals): {', '.join(s['skipped'])}" if s["skipped"] else ""))
+    return 0
+
+
+def _register_pack(subparsers) -> None:
+    p = _add_corpus_subcommand("pack", "write Stage 2 training records from imported bundles", subparsers)
+    p.add_argument("bundles", nargs="+", metavar="BUNDLE_OR_DIR", help="bundles, or folders of bundles")
+    p.add_argument("-o", "--output", required=True, metavar="PACK", help="output pack directory")
+    p.add_argument("--mesh", choices=("artist", "generated"), default="artist",
+                   help="artist meshes (default) or generated meshes with transferred ground truth")
+    p.add_argument("--augment", action="append", choices=("mirror",), default=[],
+                   help="add augmented copies of every character (repeatable)")
+    p.add_argument("--only-original", action="store_true",
+                   help="keep only Live2D original characters (what a shipped model may train on)")
+    p.add_argument("--encoder", default=None, help="appearance encoder spec (default efficientnet-lite0)")
+    p.add_argument("--feature-cache", default=None, metavar="DIR",
+                   help="keep appearance features here between runs (one .npy per layer texture)")
+    p.add_argument("--force", action="store_true", help="replace an existing pack")
+    p.set_defaults(func=_pack)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 from rich.progress import Progress
 
-from bunraku.cliutil import check_output, load_bundle
+from bunraku.cli.args import load_bundle
+from bunraku.fsio import check_output
 from bunraku.edit import ops
 from bunraku.edit.select import select_layers
 from bunraku.edit.write import edited_files, write_verified
@@ -57,7 +58,7 @@ def _edit_fn(args, op: str):
 
 def _edit(args) -> int:
     src = Path(args.bundle)
-    out = check_output(args.output, args.force)
+    out = check_output(args.output, args.force, kind="bundle")
     if out.resolve() == src.resolve():
         raise UserError(f"{out}: the output must not be the source bundle")
     if args.preview:
@@ -100,7 +101,7 @@ def _edit(args) -> int:
 
         after = load(out)
         sheet = contact_sheet(rig, after, choose_poses(rig, {rig.layers[i].id for i in picked}), args.preview_size)
-        write_png(sheet, args.preview)
+        write_png(sheet, args.preview, overwrite=args.force)
         print(f"wrote {args.preview} (before/after contact sheet)")
     return 0
 

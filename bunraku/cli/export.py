@@ -6,10 +6,8 @@ import sys
 import time
 from pathlib import Path
 
-from bunraku.cliutil import load_bundle
-from bunraku.errors import UserError
-
-FORMATS = ("cubism", "inochi2d", "psd")
+from bunraku.cli.args import load_bundle
+from bunraku.export import FORMATS
 
 
 def _name(bundle: str, given: str | None) -> str:
@@ -19,42 +17,41 @@ def _name(bundle: str, given: str | None) -> str:
     return model_name(given or (stem[: -len(".bunraku")] if stem.endswith(".bunraku") else stem))
 
 
+def run_export(rig, bundle: str, fmt: str, out: Path, name: str | None = None, force: bool = False,
+               max_atlases: int | None = None, verify: int = 0) -> None:
+    """Export and report: the one path for ``bunraku export`` and ``bunraku rig --export``."""
+    from bunraku.export import export
+
+    name = _name(bundle, name)
+    t0 = time.perf_counter()
+    options = {"max_atlases": max_atlases} if fmt == "cubism" else {}
+    res = export(rig, fmt, out, name=name, overwrite=force, **options)
+    for w in res.warnings:
+        print(f"bunraku: warning: {w}", file=sys.stderr)
+    if fmt != "cubism":
+        path = out / res.main
+        print(f"wrote {path} ({res.files[res.main] / 1e6:.2f} MB) in {time.perf_counter() - t0:.2f} s")
+        return
+    from bunraku.cubism.core import CubismModel
+
+    moc3 = res.details["moc3"]
+    model = CubismModel.from_file(out / moc3)
+    print(f"wrote {out}/ ({sum(res.files.values()) / 1e6:.2f} MB, {len(res.files)} files) "
+          f"in {time.perf_counter() - t0:.2f} s; official Cubism Core: moc3 version "
+          f"{model.moc_version}, {model.drawable_count} drawables, {len(model.parameter_ids)} parameters")
+    print(f"  load {out / res.main} in VTube Studio or any Cubism SDK")
+    if verify:
+        from bunraku.export.verify import verify as verify_export
+
+        rep = verify_export(rig, (out / moc3).read_bytes(), n_random=verify)
+        for label, c in (("rest", rep.rest), ("keys", rep.keys), (f"random x{verify}", rep.random)):
+            print(f"  Core vs bunraku pose, {label}: max vertex error {c.max_px:.4f} px, "
+                  f"max opacity error {c.max_opacity:.4f}, order mismatches {c.order_mismatches}/{c.poses}")
+
+
 def _export(args) -> int:
     rig = load_bundle(args.bundle)
-    name = _name(args.bundle, args.name)
-    out = Path(args.output)
-    t0 = time.perf_counter()
-    if args.to == "cubism":
-        from bunraku.cubism.core import CubismModel
-        from bunraku.export.cubism import export_cubism
-
-        res = export_cubism(rig, out, name=name, force=args.force, max_atlases=args.max_atlases)
-        for w in res.warnings:
-            print(f"bunraku: warning: {w}", file=sys.stderr)
-        model = CubismModel.from_file(out / res.moc3)
-        print(f"wrote {out}/ ({sum(res.files.values()) / 1e6:.2f} MB, {len(res.files)} files) "
-              f"in {time.perf_counter() - t0:.2f} s; official Cubism Core: moc3 version "
-              f"{model.moc_version}, {model.drawable_count} drawables, {len(model.parameter_ids)} parameters")
-        print(f"  load {out / res.model3} in VTube Studio or any Cubism SDK")
-        if args.verify:
-            from bunraku.export.verify import verify
-
-            rep = verify(rig, (out / res.moc3).read_bytes(), n_random=args.verify)
-            for label, c in (("rest", rep.rest), ("keys", rep.keys), (f"random x{args.verify}", rep.random)):
-                print(f"  Core vs bunraku pose, {label}: max vertex error {c.max_px:.4f} px, "
-                      f"max opacity error {c.max_opacity:.4f}, order mismatches {c.order_mismatches}/{c.poses}")
-        return 0
-    if out.exists() and not out.is_dir():
-        raise UserError(f"{out}: exists and is not a folder")
-    if args.to == "inochi2d":
-        from bunraku.export.inochi2d import export_inochi2d
-
-        path = export_inochi2d(rig, out / f"{name}.inp", force=args.force, name=name)
-    else:
-        from bunraku.export.psd import export_psd
-
-        path = export_psd(rig, out / f"{name}.psd", force=args.force)
-    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) in {time.perf_counter() - t0:.2f} s")
+    run_export(rig, args.bundle, args.to, Path(args.output), args.name, args.force, args.max_atlases, args.verify)
     return 0
 
 

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from bunraku.cliutil import check_output
+from bunraku.fsio import check_output
+from bunraku.render.video import write_png
 from bunraku.errors import UserError
 from bunraku.mesh.alpha import EmptyLayerWarning, mesh_from_alpha
 from bunraku.mesh.coverage import mesh_stats
@@ -48,16 +49,6 @@ def read_rgba(path: str | Path) -> np.ndarray:
         raise UserError(f"{path}: not a readable image ({e})") from None
 
 
-def write_png(img: np.ndarray, path: Path) -> None:
-    """Write via a temporary file in the same folder, then rename (never half-written)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        Image.fromarray(img).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def run(args) -> int:
     if args.budget < 3:
         raise UserError(f"--budget {args.budget}: needs at least 3 vertices")
@@ -76,7 +67,7 @@ def run(args) -> int:
         print(f"bunraku: warning: {args.layer}: {w.message}", file=sys.stderr)
     stats = mesh_stats(rgba[:, :, 3], m.vertices_px, m.triangles)
     if out is not None:
-        write_png(overlay(rgba, m.vertices_px, m.triangles, m.boundary_count), out)
+        write_png(overlay(rgba, m.vertices_px, m.triangles, m.boundary_count), out, overwrite=args.force)
     if args.json:
         h, w = rgba.shape[:2]
         print(json.dumps({

@@ -6,7 +6,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from bunraku.cliutil import add_set_option, check_output, load_bundle, parse_set
+from bunraku.cli.args import add_set_option, load_bundle, parse_set
+from bunraku.fsio import check_output
 from bunraku.errors import UserError
 from bunraku.render.gl import Renderer
 from bunraku.render.loop import loop_values, render_frames
@@ -46,7 +47,7 @@ def _render(args) -> int:
         img = r.render(values, parse_color(args.background))
     finally:
         r.release()
-    write_png(img, out)
+    write_png(img, out, overwrite=args.force)
     print(f"wrote {out} ({img.shape[1]}x{img.shape[0]})")
     return 0
 
@@ -62,7 +63,7 @@ def _loop(args) -> int:
     vals = loop_values(rig, args.param, args.frames, parse_set(args.set))
     frames = render_frames(rig, vals, args.size, progress=lambda it: tqdm(it, desc="render", unit="frame"))
     bg = parse_color(args.background) or (255, 255, 255)
-    write_animation(frames, out, fps=args.fps, background=bg)
+    write_animation(frames, out, fps=args.fps, background=bg, overwrite=args.force)
     print(f"wrote {out} ({len(frames)} frames, {frames[0].shape[1]}x{frames[0].shape[0]})")
     return 0
 

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from bunraku.cliutil import add_set_option, load_bundle, parse_set
+from bunraku.cli.args import add_set_option, load_bundle, parse_set
 from bunraku.rig import Rig, pose
 from bunraku.rig.bundle import texture_paths
 

@@ -27,7 +27,7 @@ def load_packs(paths: list[str]):
     ``corpus pack --mesh generated``) comes in as a training-only copy, flagged
     ``augmented = "mesh:<mesh>"``: it is trained on, and cross-validation scores each file
     once, on the first pack's meshes, and never trains on a held-out group's copies."""
-    from bunraku.train.dataset import read_pack
+    from bunraku.train.pack import read_pack
 
     chars, manifests, seen = [], [], set()
     for p in paths:
@@ -43,7 +43,7 @@ def load_packs(paths: list[str]):
 
 
 def _model_cfg(args, feature_dim: int, vocab: list[str]):
-    from bunraku.animate import baselines as B
+    from bunraku.train import baselines as B
     from bunraku.animate.model import ModelConfig
 
     cfg = ModelConfig(vocab_size=len(vocab), d_model=args.d_model, n_blocks=args.blocks,
@@ -126,7 +126,7 @@ def model_card(name: str, record: dict, manifests: list[dict], results: dict | N
     for p, n in record.get("support", {}).items():
         lines.append(f"| {p} | {n} |")
     if results:
-        from bunraku.train.eval import format_table
+        from bunraku.bench.stage2 import format_table
 
         lines += ["", "## Quality (character-level cross-validation, held-out characters)", "",
                   results.get("note", ""), "",
@@ -178,20 +178,19 @@ def _train(args) -> int:
     command = "bunraku " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if args.command_line is None else args.command_line
     record = {"model": cfg.to_dict(), "encoder": manifests[0]["encoder"], **record_extra}
     card = model_card(args.name or out.name, record, manifests, results, command)
-    save(out, model, vocab, manifests[0]["encoder"], record_extra, card, overwrite=True)
     logs = ({"train_log.csv": work / "train_log.csv"} if members == 1 else
             {f"train_log_member{k}.csv": work / f"member{k}" / "train_log.csv" for k in range(members)})
-    for name, log in logs.items():
-        (out / name).write_bytes(log.read_bytes())
+    save(out, model, vocab, manifests[0]["encoder"], record_extra, card, overwrite=True,
+         files={name: log.read_bytes() for name, log in logs.items()})
     print(f"wrote {out} ({info['steps']} steps, {info['seconds']} s, final loss {info['final_loss']:.4f})")
     return 0
 
 
 def _characters_from_bundles(paths: list[str], encoder: str):
     from bunraku.animate.appearance import FeatureCache, get_encoder
-    from bunraku.corpus.pack import bundle_group, bundle_name, find_bundles
+    from bunraku.train.pack import bundle_group, bundle_name, find_bundles
     from bunraku.rig.bundle import load
-    from bunraku.train.dataset import character_from_rig
+    from bunraku.animate.data import character_from_rig
 
     cache = FeatureCache(get_encoder(encoder))
     out = []
@@ -213,7 +212,8 @@ def _print_summary(title: str, s: dict) -> None:
 
 
 def _eval(args) -> int:
-    from bunraku.train.eval import ModelPredictor, cross_validate, evaluate, format_table, summarise
+    from bunraku.bench.stage2 import ModelPredictor, evaluate, format_table, summarise
+    from bunraku.train.eval import cross_validate
 
     if args.cv:
         if not args.pack:
@@ -221,7 +221,7 @@ def _eval(args) -> int:
         chars, manifests = load_packs(args.pack)
         vocab = _vocab(args.vocab)
         base = _model_cfg(args, manifests[0]["feature_dim"], vocab)
-        from bunraku.animate import baselines as B
+        from bunraku.train import baselines as B
 
         cfgs = {"joint": base}
         if not args.joint_only:

@@ -1,10 +1,11 @@
 """Real Live2D models (Cubism 2 and Cubism 3+) as Rigs: readers, conversion, fidelity
-checks, augmentations and the npm fetcher (issue 3). See ``docs/corpus-import.md``."""
+checks, augmentations and the npm fetcher. See ``docs/corpus-import.md``."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from bunraku.corpus.naming import bundle_names, model_format
 from bunraku.corpus.source import SourceError, SourceModel, read_json
 
 
@@ -51,4 +52,4 @@ def find_models(root: Path | str) -> list[Path]:
     return sorted(out)
 
 
-__all__ = ["SourceError", "SourceModel", "find_models", "load_source"]
+__all__ = ["SourceError", "SourceModel", "bundle_names", "find_models", "load_source", "model_format"]

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bunraku.errors import UserError
+from bunraku.fsio import atomic_dir, write_file
 
 DEFAULT_CACHE = Path("~/.cache/bunraku/corpus")
 
@@ -110,19 +111,9 @@ def fetch(p: Package, dest: Path, progress=None) -> Path:
         raise UserError(f"{url}: download failed ({e})") from None
     if not check_integrity(data, p.integrity):
         raise UserError(f"{url}: integrity check failed (the tarball's sha512 is not the pinned one)")
-    fd, tmp = tempfile.mkstemp(prefix=".", suffix=".tgz", dir=dest)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, tgz)
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=dest))
-    try:
+    write_file(tgz, data, overwrite=True)
+    with atomic_dir(folder, overwrite=True, kind="cache") as tmpdir:
         _safe_extract(tgz, tmpdir)
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.rename(tmpdir, folder)
-    except BaseException:
-        shutil.rmtree(tmpdir, ignore_errors=True)
-        raise
     return folder
 
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from bunraku.geometry import triangle_cross
+
 _SHIFT = 8  # sub-pixel bits for cv2.fillConvexPoly
 
 
@@ -43,9 +45,7 @@ class Atlas:
 
 
 def _tri_area(p: np.ndarray, tris: np.ndarray) -> float:
-    a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
-    e, f = b - a, c - a
-    return float(np.abs(e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]).sum() / 2.0)
+    return float(np.abs(triangle_cross(p, tris)).sum() / 2.0)
 
 
 def warp(

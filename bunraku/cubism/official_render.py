@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bunraku.fsio import atomic_dir
+
 SYSTEM_LIB_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib", "/lib/x86_64-linux-gnu")
 GLVND = ("libOpenGL", "libGLX", "libGLdispatch")
 
@@ -69,31 +71,29 @@ def private_package() -> Path:
 
     if ready():
         return cache
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".live2d-egl.", dir=cache.parent))
     try:
-        shutil.copytree(pkg, tmp / "live2d", ignore=shutil.ignore_patterns("__pycache__"))
-        (tmp / "live2d_py.libs").mkdir()
-        for f in sorted(libs.iterdir()) if libs.is_dir() else []:
-            stem = next((g for g in GLVND if f.name.startswith(g + "-")), None)
-            if stem is None:
-                shutil.copy2(f, tmp / "live2d_py.libs" / f.name)
-                continue
-            sys_lib = _system_lib(stem)
-            if sys_lib is None:
-                raise OfficialRendererUnavailable(f"system {stem}.so.0 not found (install libopengl0 / libglx0)")
-            os.symlink(sys_lib, tmp / "live2d_py.libs" / f.name)
-        (tmp / "source.txt").write_text(str(pkg))
-        if cache.exists():
-            shutil.rmtree(cache, ignore_errors=True)
-        try:
-            os.rename(tmp, cache)
-        except OSError:
-            if not ready():  # another process won the race with a good copy: use it
-                raise
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        with atomic_dir(cache, overwrite=True, kind="cache") as tmp:
+            _build_cache(pkg, libs, tmp)
+    except OSError:
+        if not ready():  # another process won the race with a good copy: use it
+            raise
     return cache
+
+
+def _build_cache(pkg: Path, libs: Path, tmp: Path) -> None:
+    """Fill ``tmp`` with a copy of live2d-py whose glvnd libraries link to the system's."""
+    shutil.copytree(pkg, tmp / "live2d", ignore=shutil.ignore_patterns("__pycache__"))
+    (tmp / "live2d_py.libs").mkdir()
+    for f in sorted(libs.iterdir()) if libs.is_dir() else []:
+        stem = next((g for g in GLVND if f.name.startswith(g + "-")), None)
+        if stem is None:
+            shutil.copy2(f, tmp / "live2d_py.libs" / f.name)
+            continue
+        sys_lib = _system_lib(stem)
+        if sys_lib is None:
+            raise OfficialRendererUnavailable(f"system {stem}.so.0 not found (install libopengl0 / libglx0)")
+        os.symlink(sys_lib, tmp / "live2d_py.libs" / f.name)
+    (tmp / "source.txt").write_text(str(pkg))
 
 
 def _worker(job_path: str) -> None:

@@ -24,7 +24,8 @@ import numpy as np
 from PIL import Image
 
 from bunraku.decompose.crop import crop_to_alpha
-from bunraku.rig.bundle import encode_png, write_tree_atomic
+from bunraku.fsio import check_output, write_tree
+from bunraku.rig.bundle import encode_png
 from bunraku.decompose.limits import check_size
 from bunraku.decompose.names import classify
 from bunraku.decompose.stack import LayerStack, StackLayer
@@ -144,11 +145,10 @@ def _load_manifest(folder: Path) -> LayerStack:
 
 def write_stack(stack: LayerStack, out_dir: str | Path, force: bool = False) -> Path:
     """Write ``stack`` as ``NNNN.png`` textures (back to front) plus ``stack.json``,
-    atomically (a temp folder renamed into place). Refuses an existing ``out_dir``
-    unless ``force``. Byte-identical output for the same stack."""
+    atomically (``bunraku.fsio``). Refuses an existing ``out_dir`` unless ``force``,
+    and with it replaces only a previous stack. Byte-identical output for the same stack."""
     out = Path(out_dir)
-    if out.exists() and not force:
-        raise UserError(f"{out}: already exists (pass --force to replace it)")
+    check_output(out, force, kind="stack")
     files: dict[str, bytes] = {}
     entries = []
     for i, layer in enumerate(stack.layers):
@@ -160,5 +160,5 @@ def write_stack(stack: LayerStack, out_dir: str | Path, force: bool = False) -> 
            "height": stack.height, "source": stack.source, "notes": stack.notes,
            "layers": entries}
     files[MANIFEST] = (json.dumps(doc, ensure_ascii=False, indent=1) + "\n").encode("utf-8")
-    write_tree_atomic(files, out, overwrite=True)
+    write_tree(files, out, overwrite=force, kind="stack")
     return out

@@ -12,7 +12,8 @@ import numpy as np
 
 from bunraku.edit.verify import VerifyReport, verify_edit
 from bunraku.rig import Rig
-from bunraku.rig.bundle import BUFFER_NAME, RIG_JSON, encode_png, rig_to_files, texture_paths, write_tree_atomic
+from bunraku.fsio import write_tree
+from bunraku.rig.bundle import BUFFER_NAME, RIG_JSON, encode_png, rig_to_files, texture_paths
 
 
 def edited_texture_path(index: int, png: bytes) -> str:
@@ -53,7 +54,7 @@ def write_verified(source: Path | str, files: dict[str, bytes], out: Path | str,
     the same, already loaded; :func:`bunraku.edit.verify.verify_edit`), and only then
     write it to ``out`` atomically."""
     with tempfile.TemporaryDirectory(prefix="bunraku-edit-") as tmp:
-        staged = write_tree_atomic(files, Path(tmp) / "staged.bunraku")
+        staged = write_tree(files, Path(tmp) / "staged.bunraku")
         report = verify_edit(source, staged, edited_layers, source_rig)
-    write_tree_atomic(files, out, overwrite=overwrite)
+    write_tree(files, out, overwrite=overwrite, kind="bundle")
     return report

@@ -30,7 +30,8 @@ from bunraku.export import atlas as atlas_mod
 from bunraku.export.moc3 import build_moc3, moc_ids
 from bunraku.export.plan import plan
 from bunraku.export.validate import validate_moc3
-from bunraku.rig.bundle import encode_png, write_tree_atomic
+from bunraku.fsio import write_tree
+from bunraku.rig.bundle import encode_png
 from bunraku.rig.model import Rig
 from bunraku.rig.parameters import CUBISM2_ALIASES, STANDARD
 
@@ -223,15 +224,12 @@ def cubism_files(rig: Rig, name: str, max_atlases: int = atlas_mod.MAX_ATLASES) 
 
 def export_cubism(rig: Rig, out_dir: str | Path, name: str | None = None, force: bool = False,
                   max_atlases: int = atlas_mod.MAX_ATLASES) -> CubismExport:
-    """Write the model folder ``out_dir`` atomically (refusing to replace it unless force);
+    """Write the model folder ``out_dir`` atomically (with ``force`` it replaces only a
+    previous Cubism export: ``bunraku.fsio``);
     the returned ``warnings`` are for the caller to show."""
     out = Path(out_dir)
     name = model_name(name or out.name)
     files, warnings = cubism_files(rig, name, max_atlases)
-    write_tree_atomic(files, out, overwrite=force)
-    # the atomic write builds the folder with mkdtemp (mode 0700); give it the usual mode
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(out, 0o777 & ~mask)
+    write_tree(files, out, overwrite=force, kind="cubism")
     return CubismExport({k: len(v) for k, v in files.items()}, f"{name}.moc3",
                         f"{name}.model3.json", warnings)

@@ -28,6 +28,7 @@ import numpy as np
 from PIL import Image
 
 from bunraku.errors import UserError
+from bunraku.fsio import check_output, write_file
 from bunraku.export.checks import MAX_U16_VERTICES, require_u16_meshes
 from bunraku.rig.bundle import encode_png
 from bunraku.rig.model import Rig
@@ -270,13 +271,7 @@ def read_inp(data: bytes) -> Puppet:
 
 def export_inochi2d(rig: Rig, path: str | Path, force: bool = False, name: str | None = None) -> Path:
     """Write ``path`` (an .inp file) atomically."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise UserError(f"{path}: already exists (pass --force to replace it)")
+    path = check_output(path, force)
     data = inp_bytes(rig, name or path.stem)
     read_inp(data)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
-    return path
+    return write_file(path, data, overwrite=force)

@@ -19,6 +19,7 @@ from psd_tools import PSDImage
 from psd_tools.api.layers import Group, PixelLayer
 
 from bunraku.errors import UserError
+from bunraku.fsio import check_output, write_file
 from bunraku.export.checks import require_layers
 from bunraku.rig.model import Rig
 
@@ -46,19 +47,6 @@ def build_psd(rig: Rig) -> PSDImage:
 
 def export_psd(rig: Rig, path: str | Path, force: bool = False) -> Path:
     """Write ``path`` atomically; refuse to replace an existing file unless ``force``."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise UserError(f"{path}: already exists (pass --force to replace it)")
+    path = check_output(path, force)
     psd = build_psd(rig)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        psd.save(tmp)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes it 0600
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
-    return path
+    return write_file(path, lambda tmp: psd.save(tmp), overwrite=force)

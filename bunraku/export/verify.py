@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bunraku.bench.image import psnr
+from bunraku.render.compare import psnr
 from bunraku.cubism.core import CubismModel
 from bunraku.rig.model import Rig
 from bunraku.rig.pose import Poser

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
+from bunraku.geometry import triangle_cross
 from bunraku.mesh.contour import allocate, arc_length, hull_points, sample_closed, silhouette
 
 # Share of the vertex budget spent on the boundary (paper §3.4: "roughly 55%").
@@ -78,8 +79,7 @@ def triangulate(pts: np.ndarray) -> np.ndarray:
 
 
 def orient(pts: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
-    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    cross = triangle_cross(pts, tri)
     out = tri.copy()
     flip = cross < 0
     out[flip, 1], out[flip, 2] = tri[flip, 2], tri[flip, 1]

@@ -9,6 +9,8 @@ same one; the output is in that frame.
 from __future__ import annotations
 
 import numpy as np
+
+from bunraku.geometry import triangle_cross
 from scipy.spatial import cKDTree
 
 # Inverse-distance weighting outside the source mesh: Shepard's classic power 2 over the
@@ -31,7 +33,7 @@ def barycentric_locate(src_vertices: np.ndarray, src_triangles: np.ndarray,
     if len(t) == 0 or len(p) == 0:
         return owner, weights
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
-    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    det = triangle_cross(v, t)
     good = np.abs(det) > 1e-12 * (np.abs(b - a).sum(1) * np.abs(c - a).sum(1) + 1e-300)
     tol = 1e-9
     step = max(1, _CHUNK * 64 // max(1, len(t)))

@@ -122,8 +122,7 @@ class Renderer:
             self._resolve_vao = ctx.vertex_array(_resolve_program(), [])
             # one position buffer for every layer, written once a frame; indices are
             # pre-offset into it, so each layer is one indexed draw of its own range
-            counts = [l.mesh.vertex_count for l in rig.layers]
-            starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+            starts = rig.vertex_starts()
             self._pos = ctx.buffer(reserve=max(int(starts[-1]), 1) * 8)
             uvs = np.concatenate([l.mesh.uvs for l in rig.layers] or [np.zeros((1, 2))]).astype("f4")
             self._uv = ctx.buffer(uvs.tobytes())

@@ -1,19 +1,18 @@
 """Writing frames: PNG, GIF / APNG / animated WebP (Pillow), MP4 / WebM (imageio-ffmpeg).
 
-All writers take (H, W, 4) uint8 straight-alpha frames and write atomically (a temporary
-sibling file renamed into place). MP4 has no alpha: frames are put over ``background``.
+All writers take (H, W, 4) uint8 straight-alpha frames and write atomically
+(``bunraku.fsio.atomic_file``). MP4 has no alpha: frames are put over ``background``.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
 from bunraku.errors import UserError
+from bunraku.fsio import atomic_file
 
 STILL_FORMATS = {".png"}
 ANIM_FORMATS = {".gif", ".apng", ".webp", ".mp4", ".webm"}
@@ -25,36 +24,26 @@ def _over(frame: np.ndarray, background: tuple[int, int, int]) -> np.ndarray:
     return np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
 
 
-def _tmp_for(path: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    return Path(tmp)
-
-
-def write_png(frame: np.ndarray, path: str | Path) -> Path:
+def write_png(frame: np.ndarray, path: str | Path, overwrite: bool = True) -> Path:
+    """Write one frame as PNG; with ``overwrite`` off, refuse a file that exists when the
+    write is committed."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_for(path)
-    try:
+    with atomic_file(path, overwrite) as tmp:
         Image.fromarray(frame).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 
 def write_animation(frames: list[np.ndarray], path: str | Path, fps: float = 24.0,
-                    background: tuple[int, int, int] = (255, 255, 255)) -> Path:
-    """Write a looping animation; the format follows the file extension."""
+                    background: tuple[int, int, int] = (255, 255, 255), overwrite: bool = True) -> Path:
+    """Write a looping animation; the format follows the file extension. With
+    ``overwrite`` off, refuse a file that exists when the write is committed."""
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in ANIM_FORMATS:
         raise UserError(f"{path}: unsupported animation format {ext!r} (use {', '.join(sorted(ANIM_FORMATS))})")
     if not frames:
         raise UserError(f"{path}: no frames to write")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_for(path)
-    try:
+    with atomic_file(path, overwrite) as tmp:
         ms = int(round(1000.0 / fps))
         if ext == ".gif":
             ims = [Image.fromarray(_over(f, background)).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
@@ -68,9 +57,6 @@ def write_animation(frames: list[np.ndarray], path: str | Path, fps: float = 24.
             ims[0].save(tmp, format="WEBP", save_all=True, append_images=ims[1:], duration=ms, loop=0, lossless=True)
         else:
             _write_ffmpeg(frames, tmp, fps, background, ext)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -1,7 +1,6 @@
 """The ``.bunraku/`` bundle: rig.json + one little-endian binary buffer + textures/*.png.
 
-See ``docs/format.md``. Writing is atomic (a temporary sibling directory renamed into
-place); reading validates everything and raises :class:`BundleError` with one sentence
+See ``docs/format.md``. Writing is atomic (``bunraku.fsio``); reading validates everything and raises :class:`BundleError` with one sentence
 that names the file and the field.
 """
 
@@ -23,6 +22,7 @@ from PIL import Image
 
 from bunraku import __version__
 from bunraku.errors import UserError
+from bunraku.fsio import write_tree
 from bunraku.rig.model import Canvas, Layer, Mesh, Parameter, Rig, RigError, Track, validate
 
 FORMAT_VERSION = 1
@@ -137,37 +137,10 @@ def rig_to_files(rig: Rig, texture_paths: list[str] | None = None) -> dict[str, 
     return files
 
 
-def write_tree_atomic(files: dict[str, bytes], path: Path | str, overwrite: bool = False) -> Path:
-    """Write {relative path: bytes} as directory ``path``, all at once or not at all."""
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise BundleError(path, "already exists (pass --force to replace it)")
-    if path.exists() and not path.is_dir():
-        raise BundleError(path, "exists and is not a directory")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    try:
-        for rel, data in files.items():
-            f = tmp / rel
-            f.parent.mkdir(parents=True, exist_ok=True)
-            f.write_bytes(data)
-        if path.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
-            os.rmdir(old)
-            os.rename(path, old)
-            os.rename(tmp, path)
-            shutil.rmtree(old)
-        else:
-            os.rename(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return path
-
-
 def save(rig: Rig, path: Path | str, overwrite: bool = False) -> Path:
-    """Write ``rig`` as the bundle directory ``path`` atomically."""
-    return write_tree_atomic(rig_to_files(rig), path, overwrite=overwrite)
+    """Write ``rig`` as the bundle directory ``path`` atomically; with ``overwrite`` it
+    replaces only a previous bundle (``bunraku.fsio``)."""
+    return write_tree(rig_to_files(rig), path, overwrite=overwrite, kind="bundle")
 
 
 # ---------------------------------------------------------------- reading

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bunraku.geometry import starts
 from bunraku.rig.taxonomy import SUBCLASSES
 
 
@@ -103,6 +104,11 @@ class Parameter:
     def clamp(self, value: float) -> float:
         return float(min(max(value, self.min), self.max))
 
+    def unit(self, value: float) -> float:
+        """``value`` (the parameter's own units) mapped linearly to [-1, 1] over
+        [min, max] (the paper's q̄). Needs ``max > min``."""
+        return 2.0 * (value - self.min) / (self.max - self.min) - 1.0
+
 
 @dataclass
 class Track:
@@ -160,6 +166,11 @@ class Rig:
 
     def rest_values(self) -> dict[str, float]:
         return {p.id: float(p.default) for p in self.parameters}
+
+    def vertex_starts(self) -> np.ndarray:
+        """(L+1,) int64: layer i's vertices are ``[starts[i], starts[i+1])`` of all
+        layers' vertices concatenated back to front."""
+        return starts([l.mesh.vertex_count for l in self.layers])
 
 
 class RigError(ValueError):

@@ -72,8 +72,7 @@ class Poser:
         self.rig = rig
         self.param_ids = [p.id for p in rig.parameters]
         self._params = {p.id: p for p in rig.parameters}
-        counts = [l.mesh.vertex_count for l in rig.layers]
-        self._starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self._starts = rig.vertex_starts()
         self._rest = (
             np.concatenate([l.mesh.vertices for l in rig.layers]).astype(np.float64)
             if rig.layers

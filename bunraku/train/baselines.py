@@ -30,12 +30,11 @@ from math import comb
 
 import numpy as np
 
+# MOVE_GATE: the metric's moving-vertex gate, so the oracles' statistics use exactly the
+# scored vertices.
+from bunraku.animate.data import MOVE_GATE, Character, Record
 from bunraku.animate.model import ModelConfig
 from bunraku.animate.prior import MotionPrior
-from bunraku.train.dataset import Character, Record
-
-#: The metric's moving-vertex gate, so the oracles' statistics use exactly the scored vertices.
-from bunraku.train.eval import MOVE_GATE
 
 
 def per_layer_config(cfg: ModelConfig) -> ModelConfig:

@@ -22,8 +22,9 @@ import torch
 from tqdm import tqdm
 
 from bunraku.animate.infer import autocast, device_for
+from bunraku.fsio import write_file
 from bunraku.animate.model import KeyposeEnsemble, KeyposeTransformer, ModelConfig, stage2_loss
-from bunraku.train.dataset import MODEL_INPUTS, Character, collate, make_sample
+from bunraku.animate.data import MODEL_INPUTS, MOVE_GATE, Character, collate, layer_amplitudes, make_sample
 
 STATE = "train_state.pt"
 
@@ -57,8 +58,6 @@ def training_items(characters: list[Character], vocab: list[str]) -> list[tuple[
 
 def support(characters: list[Character], vocab: list[str]) -> dict[str, int]:
     """Moving-layer records per parameter (the paper's "support")."""
-    from bunraku.train.dataset import layer_amplitudes
-    from bunraku.train.eval import MOVE_GATE
 
     out = {p: 0 for p in vocab}
     for c in characters:
@@ -71,7 +70,6 @@ def support(characters: list[Character], vocab: list[str]) -> dict[str, int]:
 def median_log_amplitude(characters: list[Character], items: list[tuple[int, int]]) -> float:
     """Median over (layer, record) of log a_i, a_i floored as in the loss."""
     from bunraku.animate.model import AMPLITUDE_FLOOR
-    from bunraku.train.dataset import layer_amplitudes
 
     amps = [layer_amplitudes(characters[ci], characters[ci].records[ri].offsets) for ci, ri in items]
     return float(np.median(np.log(np.maximum(np.concatenate(amps), AMPLITUDE_FLOOR))))
@@ -183,10 +181,8 @@ def train(
                 if cfg.max_steps and step >= cfg.max_steps:
                     break
             if state_path:
-                tmp = state_path.with_suffix(".tmp")
-                torch.save({"model": model.state_dict(), "optim": opt.state_dict(),
-                            "epoch": epoch + 1, "step": step}, tmp)
-                tmp.replace(state_path)
+                state = {"model": model.state_dict(), "optim": opt.state_dict(), "epoch": epoch + 1, "step": step}
+                write_file(state_path, lambda p, state=state: torch.save(state, p), overwrite=True)
             if cfg.max_steps and step >= cfg.max_steps:
                 break
     finally:

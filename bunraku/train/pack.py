@@ -1,6 +1,7 @@
-"""``bunraku corpus pack``: imported bundles -> a Stage 2 training pack.
+"""Stage 2 training packs: imported bundles -> a pack directory (``bunraku corpus pack``),
+and the pack format read back by training and cross-validation.
 
-A pack (layout in ``bunraku.train.dataset``) holds every character's rest meshes,
+A pack holds every character's rest meshes,
 appearance features (computed once here, with the named encoder), and every
 (parameter, keypose) record with the artist's displacement of every vertex. Each
 character carries its same-character group, so splits keep all files of a character on
@@ -12,10 +13,17 @@ one side, and its licence category (``live2d-original`` or ``third-party``, afte
 (``generated_mesh_rig``). ``--augment mirror`` adds each character's
 left-right mirror (``bunraku.corpus.augment``) as an extra, flagged character of the
 same group.
+
+Pack layout (a directory; every array ``.npy``, memory-mapped on load):
+``manifest.json`` (version, encoder, mesh kind, parameter names, characters with their
+group and counts), ``layer_*`` per layer, ``vertices`` / ``vertex_area`` per vertex,
+``features`` (float16) per layer, ``rec_*`` per record, ``offsets`` (float32) with each
+record holding its character's whole vertex set.
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 import tempfile
 from pathlib import Path
@@ -24,19 +32,11 @@ import numpy as np
 from tqdm import tqdm
 
 from bunraku.errors import UserError
-from bunraku.train.dataset import character_from_rig, character_group, write_pack
-
-#: Groups of the characters Live2D lists as its own originals (shared/data/README.md).
-LIVE2D_ORIGINAL = frozenset({
-    "haru", "hiyori", "mao", "mark", "rice", "wanko", "epsilon", "gantzert_felixander",
-    "kei", "chitose", "haruto", "koharu", "hibiki", "hijiki", "izumi", "nito", "shizuku",
-    "simple", "tsumiki",
-})
-
-
-def licence_category(group: str) -> str:
-    return "live2d-original" if group in LIVE2D_ORIGINAL else "third-party"
-
+from bunraku.fsio import atomic_dir, check_output
+from bunraku.animate.data import Character, Record, character_from_rig
+from bunraku.corpus.characters import character_group, licence_category
+from bunraku.geometry import starts
+from bunraku.rig.taxonomy import SUBCLASS_IDS
 
 def bundle_name(path: Path) -> str:
     """A unique character name for an imported bundle: its folder name without
@@ -110,8 +110,7 @@ def pack_bundles(bundles: list[Path], out: Path, mesh: str = "artist", augment: 
     from bunraku.animate.appearance import DEFAULT_ENCODER, FeatureCache, get_encoder
     from bunraku.rig.bundle import load
 
-    if out.exists() and not force:
-        raise UserError(f"{out}: already exists (pass --force to replace it)")
+    check_output(out, force, kind="pack")
     enc = get_encoder(encoder or DEFAULT_ENCODER)
     cache = FeatureCache(enc, feature_cache)
     chars, skipped = [], []
@@ -138,17 +137,8 @@ def pack_bundles(bundles: list[Path], out: Path, mesh: str = "artist", augment: 
                 chars.append(c)
     if not chars:
         raise UserError(f"{out}: no bundle gave any training record")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    shutil.rmtree(tmp)
-    try:
+    with atomic_dir(out, force, kind="pack") as tmp:
         write_pack(tmp, chars, enc.spec, mesh, {c.name: licence_category(c.group) for c in chars})
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.replace(out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
     return {
         "characters": sum(1 for c in chars if not c.augmented),
         "augmented": sum(1 for c in chars if c.augmented),
@@ -161,30 +151,116 @@ def pack_bundles(bundles: list[Path], out: Path, mesh: str = "artist", augment: 
     }
 
 
-def _pack(args) -> int:
-    s = pack_bundles(find_bundles(args.bundles), Path(args.output), args.mesh, args.augment,
-                     args.only_original, args.encoder, args.force, feature_cache=args.feature_cache)
-    print(f"wrote {args.output}: {s['characters']} characters (+{s['augmented']} augmented) in "
-          f"{s['groups']} groups, {s['records']} records, {s['layers']} layers, "
-          f"{s['mean_vertices_per_layer']:.1f} vertices a layer"
-          + (f"; left out (not Live2D originals): {', '.join(s['skipped'])}" if s["skipped"] else ""))
-    return 0
+# ----------------------------------------------------------------------------- the pack format
+
+PACK_VERSION = 1
 
 
-def register(subparsers) -> None:
-    from bunraku.corpus.commands import add_corpus_subcommand
+def write_pack(path: Path, characters: list[Character], encoder: str, mesh: str,
+               licences: dict[str, str] | None = None) -> None:
+    """Write ``characters`` as a pack directory at ``path`` (an empty folder, or none:
+    the caller makes it atomic). ``licences``: {character name:
+    licence category}, recorded per character."""
+    path.mkdir(parents=True, exist_ok=True)
+    params = sorted({r.param for c in characters for r in c.records})
+    pidx = {p: i for i, p in enumerate(params)}
+    cls_idx = {c: i for i, c in enumerate(SUBCLASS_IDS)}
+    L = sum(c.n_layers for c in characters)
+    V = sum(len(c.vertices) for c in characters)
+    R = sum(len(c.records) for c in characters)
+    A = characters[0].features.shape[1] if characters else 0
+    layer_char = np.zeros(L, np.int32)
+    layer_start = np.zeros(L, np.int64)
+    layer_count = np.zeros(L, np.int32)
+    layer_cls = np.zeros(L, np.int16)
+    layer_center = np.zeros((L, 2), np.float32)
+    feats = np.zeros((L, A), np.float16)
+    verts = np.zeros((V, 2), np.float32)
+    area = np.zeros(V, np.float32)
+    rec_char = np.zeros(R, np.int32)
+    rec_param = np.zeros(R, np.int32)
+    rec_q = np.zeros(R, np.float32)
+    rec_qbar = np.zeros(R, np.float32)
+    rec_start = np.zeros(R, np.int64)
+    offsets = np.lib.format.open_memmap(
+        path / "offsets.npy", mode="w+", dtype=np.float32,
+        shape=(sum(len(c.records) * len(c.vertices) for c in characters), 2),
+    )
+    chars_meta = []
+    li = vi = ri = oi = 0
+    for ci, c in enumerate(characters):
+        n = c.n_layers
+        layer_char[li : li + n] = ci
+        layer_start[li : li + n] = vi + c.starts[:-1]
+        layer_count[li : li + n] = np.diff(c.starts)
+        layer_cls[li : li + n] = [cls_idx[s] for s in c.cls]
+        layer_center[li : li + n] = c.centers
+        feats[li : li + n] = c.features
+        nv = len(c.vertices)
+        verts[vi : vi + nv] = c.vertices
+        area[vi : vi + nv] = c.area
+        for r in c.records:
+            rec_char[ri], rec_param[ri], rec_q[ri], rec_qbar[ri] = ci, pidx[r.param], r.q, r.qbar
+            rec_start[ri] = oi
+            offsets[oi : oi + nv] = r.offsets
+            ri += 1
+            oi += nv
+        chars_meta.append(
+            {"name": c.name, "group": c.group, "layer_start": li, "layers": n,
+             "vertex_start": vi, "vertices": nv, "augmented": c.augmented,
+             "licence": (licences or {}).get(c.name, "unknown"), "layer_names": c.names}
+        )
+        li += n
+        vi += nv
+    offsets.flush()
+    del offsets
+    arrays = dict(
+        layer_char=layer_char, layer_start=layer_start, layer_count=layer_count,
+        layer_cls=layer_cls, layer_center=layer_center, features=feats, vertices=verts,
+        vertex_area=area, rec_char=rec_char, rec_param=rec_param, rec_q=rec_q,
+        rec_qbar=rec_qbar, rec_start=rec_start,
+    )
+    for k, v in arrays.items():
+        np.save(path / f"{k}.npy", v)
+    manifest = {
+        "version": PACK_VERSION, "encoder": encoder, "mesh": mesh, "params": params,
+        "classes": list(SUBCLASS_IDS), "feature_dim": int(A), "characters": chars_meta,
+    }
+    (path / "manifest.json").write_text(json.dumps(manifest, indent=1, ensure_ascii=False) + "\n")
 
-    p = add_corpus_subcommand("pack", "write Stage 2 training records from imported bundles", subparsers)
-    p.add_argument("bundles", nargs="+", metavar="BUNDLE_OR_DIR", help="bundles, or folders of bundles")
-    p.add_argument("-o", "--output", required=True, metavar="PACK", help="output pack directory")
-    p.add_argument("--mesh", choices=("artist", "generated"), default="artist",
-                   help="artist meshes (default) or generated meshes with transferred ground truth")
-    p.add_argument("--augment", action="append", choices=("mirror",), default=[],
-                   help="add augmented copies of every character (repeatable)")
-    p.add_argument("--only-original", action="store_true",
-                   help="keep only Live2D original characters (what a shipped model may train on)")
-    p.add_argument("--encoder", default=None, help="appearance encoder spec (default efficientnet-lite0)")
-    p.add_argument("--feature-cache", default=None, metavar="DIR",
-                   help="keep appearance features here between runs (one .npy per layer texture)")
-    p.add_argument("--force", action="store_true", help="replace an existing pack")
-    p.set_defaults(func=_pack)
+
+def read_pack(path: Path | str) -> tuple[list[Character], dict]:
+    """Characters (records included, offsets memory-mapped) and the manifest of a pack."""
+    path = Path(path)
+    try:
+        manifest = json.loads((path / "manifest.json").read_text())
+    except (OSError, ValueError) as e:
+        raise UserError(f"{path}: not a Stage 2 pack ({e})") from None
+    if manifest.get("version") != PACK_VERSION:
+        raise UserError(f"{path}: pack version {manifest.get('version')}, expected {PACK_VERSION}")
+    a = {p.stem: np.load(p, mmap_mode="r") for p in path.glob("*.npy")}
+    params, classes = manifest["params"], manifest["classes"]
+    rec_char = np.asarray(a["rec_char"])
+    out = []
+    for ci, m in enumerate(manifest["characters"]):
+        l0, n, v0, nv = m["layer_start"], m["layers"], m["vertex_start"], m["vertices"]
+        counts = np.asarray(a["layer_count"][l0 : l0 + n], np.int64)
+        c = Character(
+            name=m["name"], group=m["group"],
+            vertices=np.asarray(a["vertices"][v0 : v0 + nv]),
+            starts=starts(counts),
+            cls=[classes[i] for i in a["layer_cls"][l0 : l0 + n]],
+            centers=np.asarray(a["layer_center"][l0 : l0 + n]),
+            area=np.asarray(a["vertex_area"][v0 : v0 + nv]),
+            features=np.asarray(a["features"][l0 : l0 + n], np.float32),
+            names=list(m.get("layer_names", [""] * n)),
+            augmented=m.get("augmented", ""),
+        )
+        for ri in np.nonzero(rec_char == ci)[0]:
+            s = int(a["rec_start"][ri])
+            c.records.append(
+                Record(params[int(a["rec_param"][ri])], float(a["rec_q"][ri]),
+                       float(a["rec_qbar"][ri]), a["offsets"][s : s + nv])
+            )
+        out.append(c)
+    return out, manifest

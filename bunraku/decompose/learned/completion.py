@@ -23,7 +23,7 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-from bunraku.decompose.learned.dataset import to_input
+from bunraku.decompose.learned.inputs import to_input
 from bunraku.decompose.learned.net import _block, _coords
 
 SIZE = 128

@@ -43,7 +43,7 @@ from bunraku.decompose.fill import pull_push
 from bunraku.decompose.gate import gate
 from bunraku.decompose.learned import completion
 from bunraku.decompose.learned.completion import CompletionNet
-from bunraku.decompose.learned.dataset import fit_box, to_input
+from bunraku.decompose.learned.inputs import fit_box, to_input
 from bunraku.decompose.learned.net import make_input
 from bunraku.decompose.learned.weights import WEIGHTS_NAME, load_weights
 from bunraku.decompose.single import background_layer, rgba_of

@@ -17,6 +17,7 @@ from torch import nn
 
 from bunraku.decompose.learned.net import SegNet
 from bunraku.errors import UserError
+from bunraku.fsio import write_file
 
 WEIGHTS_NAME = "segnet.safetensors"
 HEADER_KEY = "bunraku"
@@ -25,12 +26,10 @@ HEADER_KEY = "bunraku"
 def save_weights(net: nn.Module, meta: dict, path: Path) -> None:
     """``meta``: JSON-serialisable (labels, input size, draw-order table, provenance)."""
     tensors = {k: v.detach().contiguous() for k, v in net.trainable_state().items()}
-    tmp = path.with_name(path.name + ".tmp")
     # One metadata entry: safetensors writes several in hash-map order, which changes from
     # one process to the next, and the same weights must give the same bytes.
     header = json.dumps({"arch": net.arch(), "meta": meta})
-    save_file(tensors, str(tmp), metadata={HEADER_KEY: header})
-    tmp.replace(path)
+    write_file(path, lambda tmp: save_file(tensors, str(tmp), metadata={HEADER_KEY: header}), overwrite=True)
 
 
 def load_weights(path: Path, cls: type = SegNet) -> tuple[nn.Module, dict]:

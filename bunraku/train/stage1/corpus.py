@@ -29,10 +29,9 @@ import numpy as np
 from bunraku.decompose.crop import crop_to_alpha
 from bunraku.decompose.stack import LayerStack, StackLayer
 from bunraku.rig.model import Rig
+from bunraku.decompose.learned.inputs import BACKGROUND, N_LABELS
 from bunraku.rig.taxonomy import SUBCLASS_IDS
 
-BACKGROUND = len(SUBCLASS_IDS)  # label of non-character pixels
-N_LABELS = BACKGROUND + 1
 
 # sample folder -> (character group, Live2D original character?)
 CHARACTERS: dict[str, tuple[str, bool]] = {

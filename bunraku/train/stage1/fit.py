@@ -33,7 +33,7 @@ def add_common_args(ap: argparse.ArgumentParser, poses: int, steps: int) -> None
 def training_rigs(args: argparse.Namespace):
     """The Live2D original characters outside ``corpus.HELD_OUT_GROUPS`` among the
     samples (imported into ``args.cache`` once)."""
-    from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, import_samples
+    from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, import_samples
 
     args.cache.mkdir(parents=True, exist_ok=True)
     rigs = import_samples(args.samples, args.cache / "bundles",

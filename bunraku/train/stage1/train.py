@@ -1,6 +1,6 @@
 """Training the segmentation network on renders of real rigs (CPU, minutes).
 
-    python -m bunraku.decompose.learned.train \\
+    python -m bunraku.train.stage1.train \\
         --samples ../shared/data/live2d-samples/cubism3 --cache /tmp/bunraku-decomp \\
         -o OUT.safetensors [--steps N --seed S --lr LR --tune-blocks K --init WEIGHTS]
 
@@ -25,9 +25,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from bunraku.decompose.learned.corpus import BACKGROUND, HELD_OUT_GROUPS, CorpusRig
-from bunraku.decompose.learned.dataset import INPUT, RENDER, build_samples
-from bunraku.decompose.learned.fit import add_common_args, cached, colour_draw, fit, training_rigs
+from bunraku.train.stage1.corpus import BACKGROUND, HELD_OUT_GROUPS, CorpusRig
+from bunraku.train.stage1.dataset import INPUT, RENDER, build_samples
+from bunraku.train.stage1.fit import add_common_args, cached, colour_draw, fit, training_rigs
 from bunraku.decompose.learned.net import IN_CHANNELS, WIDTHS, SegNet, make_input
 from bunraku.decompose.learned.weights import save_weights
 from bunraku.rig.taxonomy import SUBCLASS_IDS, mirror_subclass

@@ -1,6 +1,6 @@
 """Training the completion network on the real rigs' hidden pixels (CPU, minutes).
 
-    python -m bunraku.decompose.learned.train_completion \\
+    python -m bunraku.train.stage1.train_completion \\
         --samples ../shared/data/live2d-samples/cubism3 --cache /tmp/bunraku-decomp \\
         -o OUT.safetensors [--poses 6 --steps N --seed S --lr LR --threads 1]
 
@@ -22,9 +22,9 @@ import numpy as np
 import torch
 
 from bunraku.decompose.learned.completion import CompletionNet, completion_loss, samples_from_stack
-from bunraku.decompose.learned.corpus import HELD_OUT_GROUPS, gt_stack, random_pose
-from bunraku.decompose.learned.dataset import RENDER
-from bunraku.decompose.learned.fit import add_common_args, cached, colour_draw, fit, training_rigs
+from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, random_pose
+from bunraku.train.stage1.dataset import RENDER
+from bunraku.train.stage1.fit import add_common_args, cached, colour_draw, fit, training_rigs
 from bunraku.decompose.learned.weights import save_weights
 
 

@@ -1,4 +1,4 @@
-"""Image-fidelity figures shared by the benchmark, the importer's and exporter's checks."""
+"""Image-fidelity figures (PSNR, SSIM) shared by the benchmarks and the importer's and exporter's checks."""
 
 from __future__ import annotations
 

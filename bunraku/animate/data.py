@@ -1,5 +1,6 @@
-"""Stage 2 training and evaluation data: characters, their (parameter, keypose) records,
-and the packed on-disk form.
+"""The Stage 2 input format: characters, their (parameter, keypose) records, and the
+model batches built from them. What inference builds for one rig and what training
+reads from packs; NumPy only (torch is imported only inside ``collate``).
 
 A *character* is the rest state of a rig (layer meshes in the shared frame, classes,
 appearance features); a *record* is one (parameter, keypose) of it with the artist's
@@ -12,31 +13,27 @@ standard parameter at its standard default, the face and body turned to the view
 not the rig's own defaults: a few rigs are drawn posed (izumi's default is
 ``ParamAngleX`` = -30 and ``ParamBodyAngleX`` = -10, hibiki's ``ParamBodyAngleX`` = 10),
 and measured from there their head turn moves one way at every key.
-
-Pack layout (a directory; every array ``.npy``, memory-mapped on load):
-``manifest.json`` (version, encoder, mesh kind, parameter names, characters with their
-group and counts), ``layer_*`` per layer, ``vertices`` / ``vertex_area`` per vertex,
-``features`` (float16) per layer, ``rec_*`` per record, ``offsets`` (float32) with each
-record holding its character's whole vertex set.
 """
 
 from __future__ import annotations
 
-import json
-import re
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from bunraku.animate.prior import PRIOR_SCALE
-from bunraku.errors import UserError
+from bunraku.geometry import vertex_areas
 from bunraku.rig.model import Rig
 from bunraku.rig.parameters import STANDARD, canonical_id
 from bunraku.rig.pose import Poser
 from bunraku.rig.taxonomy import SUBCLASS_IDS
 
-PACK_VERSION = 1
+#: A vertex moves when ‖Δv‖ exceeds 0.005 of the canvas extent (the longer canvas side
+#: spans 2 frame units): the paper's gate for scoring, and the threshold below which a
+#: layer counts as still.
+MOVE_GATE = 0.005 * 2.0
+#: Motion-prior vectors are divided by this (frame units) before they enter the model,
+#: so a typical head-turn offset (~0.05) is an input of ~1.
+PRIOR_SCALE = 0.05
 
 
 @dataclass
@@ -73,45 +70,6 @@ class Character:
 
     def layer_of_vertex(self) -> np.ndarray:
         return np.repeat(np.arange(self.n_layers), np.diff(self.starts))
-
-
-# Characters that share art across files (shared/data/README.md "Same character, several
-# files"): a name matching the pattern belongs to the group.
-_GROUPS: list[tuple[str, str]] = [
-    (r"^haru(\d+|2)?$", "haru"),
-    (r"^mao(_sdk\d+|_pro.*)?$", "mao"),
-    (r"^wanko(_touch)?$", "wanko"),
-    (r"^(hijiki|tororo)$", "hijiki"),
-    (r"^(ni-j|nico|nietzsche|nipsilon|nito)$", "nito"),
-    (r"^(kei|mrzane)", "kei"),
-    (r"^epsilon", "epsilon"),
-    (r"^hiyori", "hiyori"),
-    (r"^natori", "natori"),
-]
-
-
-def character_group(name: str) -> str:
-    """The same-character group of a model name (``haru02`` -> ``haru``); names in no
-    listed family are their own group (lower-cased, version suffixes dropped)."""
-    n = name.strip().lower()
-    n = re.sub(r"\.(model3?|moc3?)(\.json)?$", "", n)
-    for pat, group in _GROUPS:
-        if re.search(pat, n):
-            return group
-    return re.sub(r"(_illust|_t\d+|_v\d+|\d+_\d+)$", "", n)
-
-
-def vertex_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(N,) a third of the summed area of each vertex's incident triangles (units²)."""
-    out = np.zeros(len(vertices), np.float64)
-    if len(triangles):
-        p = vertices[triangles].astype(np.float64)
-        a = 0.5 * np.abs(
-            (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])
-            - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1])
-        )
-        np.add.at(out, triangles.reshape(-1), np.repeat(a / 3.0, 3))
-    return out.astype(np.float32)
 
 
 def neutral_values(rig: Rig) -> dict[str, float]:
@@ -152,17 +110,17 @@ def rig_records(rig: Rig, params: list[str] | None = None) -> list[Record]:
             off = np.concatenate(poser({**neutral, p.id: q}).vertices) - rest_v
             if not np.any(np.abs(off) > 0):
                 continue
-            qbar = 2.0 * (q - p.min) / (p.max - p.min) - 1.0
-            out.append(Record(cid, float(q), float(qbar), off.astype(np.float32)))
+            out.append(Record(cid, float(q), float(p.unit(q)), off.astype(np.float32)))
     return out
 
 
-def character_from_rig(rig: Rig, name: str, features: np.ndarray, with_records: bool = True) -> Character:
+def character_from_rig(rig: Rig, name: str, features: np.ndarray, with_records: bool = True,
+                       group: str | None = None) -> Character:
     """A Character (rest geometry, features (L, A) in layer order) from a rig. With
     records, the rest geometry is the neutral pose the records are measured from;
-    without (inference), the rig's meshes as they are."""
-    counts = [l.mesh.vertex_count for l in rig.layers]
-    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    without (inference), the rig's meshes as they are. ``group``: its same-character
+    group (``bunraku.corpus.characters.character_group``; default: ``name``)."""
+    starts = rig.vertex_starts()
     rest = neutral_vertices(rig) if with_records else [l.mesh.vertices for l in rig.layers]
     verts = np.concatenate(rest).astype(np.float32) if rig.layers else np.zeros((0, 2), np.float32)
     area = (
@@ -176,7 +134,7 @@ def character_from_rig(rig: Rig, name: str, features: np.ndarray, with_records: 
     ).reshape(-1, 2)
     return Character(
         name=name,
-        group=character_group(name),
+        group=name if group is None else group,
         vertices=verts,
         starts=starts,
         cls=[l.cls for l in rig.layers],
@@ -186,122 +144,6 @@ def character_from_rig(rig: Rig, name: str, features: np.ndarray, with_records: 
         names=[l.name for l in rig.layers],
         records=rig_records(rig) if with_records else [],
     )
-
-
-# ----------------------------------------------------------------------------- packs
-
-
-def write_pack(path: Path, characters: list[Character], encoder: str, mesh: str,
-               licences: dict[str, str] | None = None) -> None:
-    """Write ``characters`` as a pack directory at ``path`` (which must not exist; the
-    caller renames a temp directory into place). ``licences``: {character name:
-    licence category}, recorded per character."""
-    path.mkdir(parents=True)
-    params = sorted({r.param for c in characters for r in c.records})
-    pidx = {p: i for i, p in enumerate(params)}
-    cls_idx = {c: i for i, c in enumerate(SUBCLASS_IDS)}
-    L = sum(c.n_layers for c in characters)
-    V = sum(len(c.vertices) for c in characters)
-    R = sum(len(c.records) for c in characters)
-    A = characters[0].features.shape[1] if characters else 0
-    layer_char = np.zeros(L, np.int32)
-    layer_start = np.zeros(L, np.int64)
-    layer_count = np.zeros(L, np.int32)
-    layer_cls = np.zeros(L, np.int16)
-    layer_center = np.zeros((L, 2), np.float32)
-    feats = np.zeros((L, A), np.float16)
-    verts = np.zeros((V, 2), np.float32)
-    area = np.zeros(V, np.float32)
-    rec_char = np.zeros(R, np.int32)
-    rec_param = np.zeros(R, np.int32)
-    rec_q = np.zeros(R, np.float32)
-    rec_qbar = np.zeros(R, np.float32)
-    rec_start = np.zeros(R, np.int64)
-    offsets = np.lib.format.open_memmap(
-        path / "offsets.npy", mode="w+", dtype=np.float32,
-        shape=(sum(len(c.records) * len(c.vertices) for c in characters), 2),
-    )
-    chars_meta = []
-    li = vi = ri = oi = 0
-    for ci, c in enumerate(characters):
-        n = c.n_layers
-        layer_char[li : li + n] = ci
-        layer_start[li : li + n] = vi + c.starts[:-1]
-        layer_count[li : li + n] = np.diff(c.starts)
-        layer_cls[li : li + n] = [cls_idx[s] for s in c.cls]
-        layer_center[li : li + n] = c.centers
-        feats[li : li + n] = c.features
-        nv = len(c.vertices)
-        verts[vi : vi + nv] = c.vertices
-        area[vi : vi + nv] = c.area
-        for r in c.records:
-            rec_char[ri], rec_param[ri], rec_q[ri], rec_qbar[ri] = ci, pidx[r.param], r.q, r.qbar
-            rec_start[ri] = oi
-            offsets[oi : oi + nv] = r.offsets
-            ri += 1
-            oi += nv
-        chars_meta.append(
-            {"name": c.name, "group": c.group, "layer_start": li, "layers": n,
-             "vertex_start": vi, "vertices": nv, "augmented": c.augmented,
-             "licence": (licences or {}).get(c.name, "unknown"), "layer_names": c.names}
-        )
-        li += n
-        vi += nv
-    offsets.flush()
-    del offsets
-    arrays = dict(
-        layer_char=layer_char, layer_start=layer_start, layer_count=layer_count,
-        layer_cls=layer_cls, layer_center=layer_center, features=feats, vertices=verts,
-        vertex_area=area, rec_char=rec_char, rec_param=rec_param, rec_q=rec_q,
-        rec_qbar=rec_qbar, rec_start=rec_start,
-    )
-    for k, v in arrays.items():
-        np.save(path / f"{k}.npy", v)
-    manifest = {
-        "version": PACK_VERSION, "encoder": encoder, "mesh": mesh, "params": params,
-        "classes": list(SUBCLASS_IDS), "feature_dim": int(A), "characters": chars_meta,
-    }
-    (path / "manifest.json").write_text(json.dumps(manifest, indent=1, ensure_ascii=False) + "\n")
-
-
-def read_pack(path: Path | str) -> tuple[list[Character], dict]:
-    """Characters (records included, offsets memory-mapped) and the manifest of a pack."""
-    path = Path(path)
-    try:
-        manifest = json.loads((path / "manifest.json").read_text())
-    except (OSError, ValueError) as e:
-        raise UserError(f"{path}: not a Stage 2 pack ({e})") from None
-    if manifest.get("version") != PACK_VERSION:
-        raise UserError(f"{path}: pack version {manifest.get('version')}, expected {PACK_VERSION}")
-    a = {p.stem: np.load(p, mmap_mode="r") for p in path.glob("*.npy")}
-    params, classes = manifest["params"], manifest["classes"]
-    rec_char = np.asarray(a["rec_char"])
-    out = []
-    for ci, m in enumerate(manifest["characters"]):
-        l0, n, v0, nv = m["layer_start"], m["layers"], m["vertex_start"], m["vertices"]
-        counts = np.asarray(a["layer_count"][l0 : l0 + n], np.int64)
-        c = Character(
-            name=m["name"], group=m["group"],
-            vertices=np.asarray(a["vertices"][v0 : v0 + nv]),
-            starts=np.concatenate([[0], np.cumsum(counts)]),
-            cls=[classes[i] for i in a["layer_cls"][l0 : l0 + n]],
-            centers=np.asarray(a["layer_center"][l0 : l0 + n]),
-            area=np.asarray(a["vertex_area"][v0 : v0 + nv]),
-            features=np.asarray(a["features"][l0 : l0 + n], np.float32),
-            names=list(m.get("layer_names", [""] * n)),
-            augmented=m.get("augmented", ""),
-        )
-        for ri in np.nonzero(rec_char == ci)[0]:
-            s = int(a["rec_start"][ri])
-            c.records.append(
-                Record(params[int(a["rec_param"][ri])], float(a["rec_q"][ri]),
-                       float(a["rec_qbar"][ri]), a["offsets"][s : s + nv])
-            )
-        out.append(c)
-    return out, manifest
-
-
-# --------------------------------------------------------------------- model batches
 
 
 @dataclass
