@@ -39,7 +39,7 @@ from bunraku.errors import OutputExistsError, UserError
 KINDS: dict[str, tuple[str, ...] | None] = {
     "bundle": ("rig.json", "rig.bin", "textures/*"),
     "cubism": ("*.model3.json", "*.moc3", "*.cdi3.json", "*.physics3.json", "*.pose3.json",
-               "motions/*.motion3.json", "textures/*.png", "*.exp3.json"),
+               "motions/*.motion3.json", "*.exp3.json"),
     "stack": ("stack.json", "[0-9][0-9][0-9][0-9].png"),
     "pack": ("manifest.json", "*.npy"),
     "checkpoint": ("*.safetensors", "*.json", "MODEL_CARD.md", "*.csv", "*.pt"),
@@ -128,6 +128,8 @@ def foreign_files(folder: Path, kind: str) -> list[str]:
     named: set[str] = set()
     if kind == "bundle":
         named = _bundle_textures(folder)
+    elif kind == "cubism":
+        named = _model3_files(folder)
     out = []
     for root, dirs, files in os.walk(folder):
         r = Path(root)
@@ -150,6 +152,29 @@ def _bundle_textures(folder: Path) -> set[str]:
         return {l["texture"] for l in doc.get("layers", []) if isinstance(l, dict) and isinstance(l.get("texture"), str)}
     except (OSError, ValueError, AttributeError, RecursionError):
         return set()
+
+
+def _model3_files(folder: Path) -> set[str]:
+    """The files the model3.json files in ``folder`` name (textures, moc, physics ...)."""
+    out: set[str] = set()
+
+    def strings(x):
+        if isinstance(x, str):
+            yield x
+        elif isinstance(x, dict):
+            for v in x.values():
+                yield from strings(v)
+        elif isinstance(x, list):
+            for v in x:
+                yield from strings(v)
+
+    for m in folder.glob("*.model3.json"):
+        try:
+            refs = json.loads(m.read_text(encoding="utf-8")).get("FileReferences", {})
+        except (OSError, ValueError, AttributeError, RecursionError):
+            continue
+        out.update(s for s in strings(refs) if not s.startswith("/") and ".." not in s.split("/"))
+    return out
 
 
 def check_output(dest: Path | str, overwrite: bool = False, kind: str | None = None) -> Path:
