@@ -3,7 +3,9 @@
 - ``model.safetensors``: the trained weights (no optimiser state),
 - ``vocab.json``: the parameter vocabulary, a list whose order is the embedding index,
 - ``architecture.json``: ``{"model": ModelConfig fields, "encoder": spec, ...}``, with
-  ``"members": K`` for an ensemble of K models of that config (``KeyposeEnsemble``),
+  ``"members": K`` for an ensemble of K models of that config (``KeyposeEnsemble``);
+  records written before optional inputs were ``None`` when off are read through
+  ``upgrade_model_record``,
 - ``prior.json``: the fitted motion prior, for a model that takes one
   (``ModelConfig.motion_prior``; ``bunraku.animate.prior``),
 - ``MODEL_CARD.md``: per-parameter quality, training data and licence categories, and the
@@ -91,6 +93,23 @@ def save(
     return path
 
 
+#: Old spellings of "off" in an architecture record: field -> test on the stored value.
+_OLD_OFF = {"class_dim": lambda v: v == 0, "group_freqs": lambda v: v < 0, "anchor_freqs": lambda v: v < 0}
+
+
+def upgrade_model_record(model: dict) -> dict:
+    """``model`` (an architecture record's ``"model"``) in the current spelling, where an
+    optional input that is off is ``None``. Records written before (the shipped checkpoint
+    among them) said off as ``class_dim`` 0, ``group_freqs`` / ``anchor_freqs`` -1 and
+    ``appearance`` false beside a width; each maps to the same model, weight for weight. A
+    record already in the current spelling comes back equal."""
+    out = {k: None if k in _OLD_OFF and v is not None and _OLD_OFF[k](v) else v
+           for k, v in model.items() if k != "appearance"}
+    if not model.get("appearance", True):
+        out["appearance_dim"] = None
+    return out
+
+
 def load(path: Path | str | None = None, device: str | torch.device = "cpu") -> Checkpoint:
     """Load and strictly verify a checkpoint directory (default: the shipped one)."""
     path = Path(path) if path else DEFAULT_DIR
@@ -100,7 +119,7 @@ def load(path: Path | str | None = None, device: str | torch.device = "cpu") -> 
     try:
         record = json.loads((path / ARCH).read_text())
         vocab = json.loads((path / VOCAB).read_text())
-        cfg = ModelConfig.from_dict(record["model"])
+        cfg = ModelConfig.from_dict(upgrade_model_record(record["model"]))
         members = int(record.get("members", 1))
     except (ValueError, KeyError, TypeError) as e:
         raise UserError(f"{path / ARCH}: unreadable architecture record ({e})") from None

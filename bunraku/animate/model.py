@@ -13,15 +13,16 @@ model). ``per_layer=True`` adds the block-diagonal constraint of Eq. 11 (a token
 only to its own layer): the paper's per-layer baseline, identical in every other respect.
 Heads (Eqs. 12-13): ``u = tanh(f_dir(H))``, ``s = f_mag(H)``, ``Δv = u·exp(s)``.
 
-Beyond the paper (off in its configuration): ``class_dim > 0`` adds the layer's taxonomy
-subclass embedding ``e_cls(c_i)`` to the bracket of Eq. 10. Our layers always carry a
-subclass (PSD names, the decomposer, the importer), and with ~20 training characters the
-network otherwise has to rediscover "this small layer is an eye" from appearance alone.
+Beyond the paper (each ``None`` or ``False``, off, in its configuration): ``class_dim``
+adds the layer's taxonomy subclass embedding ``e_cls(c_i)`` to the bracket of Eq. 10.
+Our layers always carry a subclass (PSD names, the decomposer, the importer), and with
+~20 training characters the network otherwise has to rediscover "this small layer is an
+eye" from appearance alone.
 ``motion_prior`` adds the layer's class-mean prior displacement at this (parameter, key)
 (``bunraku.animate.prior.MotionPrior``, fitted on the training characters, divided by
 ``PRIOR_SCALE``): the network refines the average rig's motion rather than learning it.
 The fitted prior travels with the model as ``model.prior`` (a checkpoint's
-``prior.json``). ``appearance=False`` drops ``W_a·φ``: measured on our ~20 training
+``prior.json``). ``appearance_dim=None`` drops ``W_a·φ``: measured on our ~20 training
 characters, the frozen encoder's features let the network tell training characters apart
 and lowered held-out scores (docs/stage2.md). ``group_freqs`` and ``anchor_freqs`` add
 where the vertex lies in its part group's box (``group_position``) and in its character's
@@ -32,7 +33,7 @@ the model already gets.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 import torch
 import torch.nn.functional as F
@@ -41,47 +42,68 @@ from torch import nn
 from bunraku.rig.taxonomy import SUBCLASS_IDS
 
 
+def config_field(default, help: str):
+    """A config field whose ``help`` travels in its metadata: the training CLI builds its
+    options from the fields instead of repeating them."""
+    return field(default=default, metadata={"help": help})
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Architecture record. The defaults are the paper's sizes (5,145,347 parameters with
-    8 parameter ids and 3-layer heads). ``appearance_dim`` is the frozen encoder's pooled
-    width (384 = DINOv2-small as in the paper; EfficientNet-Lite0 gives 1280).
+    8 parameter ids and 3-layer heads) and the paper's token: every optional input is
+    ``None`` (off) in ``ModelConfig()``, and ``None`` is the only way to say "off"
+    (``__post_init__`` refuses the old 0 / -1 spellings, which ``bunraku.animate.checkpoint``
+    maps when it reads an old record).
+
     ``layer_slots`` rows of the layer-identity table: layer ``i`` of an ``N``-layer
     character uses row ``i`` when ``N <= layer_slots`` and row ``floor(i*slots/N)``
-    otherwise (its relative depth), so any layer count runs on the same weights.
-    ``class_dim`` width of the taxonomy-subclass embedding (0 = none, the paper's token);
-    ``motion_prior`` adds the layer's class-mean prior displacement
-    (``bunraku.animate.prior``) to the token (off in the paper's token);
-    ``appearance=False`` drops the ``W_a·φ`` term (no encoder runs at inference);
-    ``group_freqs >= 0`` adds γ_m of the vertex position relative to its part group's
-    box (``group_position``), m = ``group_freqs`` (-1 = off, the paper's token);
-    ``anchor_freqs >= 0`` adds γ_m of its position relative to the face's and the torso's
-    boxes (``anchor_position``; -1 = off)."""
+    otherwise (its relative depth), so any layer count runs on the same weights."""
 
-    vocab_size: int = 8
-    d_model: int = 256
-    n_blocks: int = 6
-    n_heads: int = 4
-    mlp_ratio: int = 4
-    pos_freqs: int = 6
-    key_freqs: int = 3
-    par_dim: int = 64
-    lay_dim: int = 64
-    layer_slots: int = 28
-    appearance_dim: int = 384
-    head_layers: int = 3
-    per_layer: bool = False
-    class_dim: int = 0
-    motion_prior: bool = False
-    appearance: bool = True
-    group_freqs: int = -1
-    anchor_freqs: int = -1
+    vocab_size: int = config_field(8, "rows of the parameter embedding (set from the vocabulary)")
+    d_model: int = config_field(256, "model width")
+    n_blocks: int = config_field(6, "transformer blocks (0: the coordinate-MLP configuration)")
+    n_heads: int = config_field(4, "attention heads")
+    mlp_ratio: int = config_field(4, "MLP width over model width in each block")
+    pos_freqs: int = config_field(6, "Fourier frequencies of the vertex position (γ6 in Eq. 10)")
+    key_freqs: int = config_field(3, "Fourier frequencies of the keypose q̄ (γ3 in Eq. 10)")
+    par_dim: int = config_field(64, "width of the parameter embedding e_par")
+    lay_dim: int = config_field(64, "width of the layer-identity embedding e_lay")
+    layer_slots: int = config_field(28, "rows of the layer-identity table")
+    appearance_dim: int | None = config_field(
+        384, "width of the frozen encoder's pooled feature φ (384 = DINOv2-small as in the paper; "
+        "training takes it from the packs' encoder); none: no W_a·φ term, no encoder runs at inference")
+    head_layers: int = config_field(3, "layers of each output head f_dir, f_mag")
+    per_layer: bool = config_field(False, "block-diagonal attention of Eq. 11 (the paper's per-layer baseline)")
+    class_dim: int | None = config_field(
+        None, "width of the layer-subclass embedding e_cls added to each token (none: off, the paper's token)")
+    motion_prior: bool = config_field(
+        False, "give each token its layer's class-mean prior displacement (bunraku.animate.prior)")
+    group_freqs: int | None = config_field(
+        None, "give each token γ_M of its position in its part group's box (eyes of one side, mouth, ...; "
+        "group_position), M = this (none: off)")
+    anchor_freqs: int | None = config_field(
+        None, "give each token γ_M of its position in its character's face box and torso box "
+        "(anchor_position), M = this (none: off)")
+
+    def __post_init__(self):
+        for name, low in (("class_dim", 1), ("appearance_dim", 1), ("group_freqs", 0), ("anchor_freqs", 0)):
+            v = getattr(self, name)
+            if v is not None and v < low:
+                raise ValueError(f"{name} is {v}: at least {low}, or None for off")
+
+    @property
+    def appearance(self) -> bool:
+        """Whether the token has the ``W_a·φ`` term (an encoder runs at inference)."""
+        return self.appearance_dim is not None
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "ModelConfig":
+        """The config of a record written by ``to_dict`` (records in the older spelling go
+        through ``bunraku.animate.checkpoint.upgrade_model_record`` first)."""
         names = {f.name for f in fields(cls)}
         unknown = set(d) - names
         if unknown:
@@ -212,15 +234,15 @@ class KeyposeTransformer(nn.Module):
         self.cfg = cfg
         d = cfg.d_model
         geo = (2 * (1 + 2 * cfg.pos_freqs) + cfg.par_dim + (1 + 2 * cfg.key_freqs) + cfg.lay_dim
-               + cfg.class_dim + (2 if cfg.motion_prior else 0)
-               + (2 * (1 + 2 * cfg.group_freqs) if cfg.group_freqs >= 0 else 0)
-               + (2 * len(ANCHORS) * (1 + 2 * cfg.anchor_freqs) if cfg.anchor_freqs >= 0 else 0))
+               + (cfg.class_dim or 0) + (2 if cfg.motion_prior else 0)
+               + (2 * (1 + 2 * cfg.group_freqs) if cfg.group_freqs is not None else 0)
+               + (2 * len(ANCHORS) * (1 + 2 * cfg.anchor_freqs) if cfg.anchor_freqs is not None else 0))
         self.e_par = nn.Embedding(cfg.vocab_size, cfg.par_dim)
         self.e_lay = nn.Embedding(cfg.layer_slots, cfg.lay_dim)
-        self.e_cls = nn.Embedding(len(SUBCLASS_IDS), cfg.class_dim) if cfg.class_dim else None
+        self.e_cls = nn.Embedding(len(SUBCLASS_IDS), cfg.class_dim) if cfg.class_dim is not None else None
         self.prior = None  # a MotionPrior when cfg.motion_prior (not a weight: fitted data)
         self.w_v = nn.Linear(geo, d)
-        self.w_a = nn.Linear(cfg.appearance_dim, d) if cfg.appearance else None
+        self.w_a = nn.Linear(cfg.appearance_dim, d) if cfg.appearance_dim is not None else None
         self.blocks = nn.ModuleList(Block(d, cfg.n_heads, cfg.mlp_ratio) for _ in range(cfg.n_blocks))
         self.ln_f = nn.LayerNorm(d)
         self.f_dir = _head(d, 2, cfg.head_layers)
@@ -254,7 +276,7 @@ class KeyposeTransformer(nn.Module):
         n_layers (B,) long; layer_features (B, Lmax, A) appearance φ per layer position;
         param (B,) long vocabulary index; qbar (B,) normalised keypose in [-1, 1];
         layer_class (B, Lmax) long index into ``SUBCLASS_IDS`` per layer position (used
-        only when ``class_dim > 0``); layer_prior (B, Lmax, 2) the prior displacement per
+        only when ``class_dim`` is set); layer_prior (B, Lmax, 2) the prior displacement per
         layer position divided by ``PRIOR_SCALE`` (used only with ``motion_prior``). Returns u (B, T, 2) in [-1, 1] and s (B, T) log amplitude (frame units)."""
         b, t, _ = vertices.shape
         tl = token_layer.clamp(min=0)
@@ -269,12 +291,12 @@ class KeyposeTransformer(nn.Module):
             if layer_class is None:
                 raise ValueError("this model embeds layer classes: pass layer_class")
             parts.append(self.e_cls(torch.gather(layer_class, 1, tl)))
-        if self.cfg.group_freqs >= 0:
+        if self.cfg.group_freqs is not None:
             if layer_class is None:
                 raise ValueError("this model places vertices in their part groups: pass layer_class")
             rel = group_position(vertices, valid, torch.gather(layer_class, 1, tl))
             parts.append(fourier(rel, self.cfg.group_freqs))
-        if self.cfg.anchor_freqs >= 0:
+        if self.cfg.anchor_freqs is not None:
             if layer_class is None:
                 raise ValueError("this model places vertices relative to the face and torso: pass layer_class")
             rel = anchor_position(vertices, valid, torch.gather(layer_class, 1, tl))

@@ -22,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 from bunraku.animate.infer import autocast, device_for
-from bunraku.animate.model import KeyposeEnsemble, KeyposeTransformer, ModelConfig, stage2_loss
+from bunraku.animate.model import KeyposeEnsemble, KeyposeTransformer, ModelConfig, config_field, stage2_loss
 from bunraku.train.dataset import MODEL_INPUTS, Character, collate, make_sample
 
 STATE = "train_state.pt"
@@ -30,19 +30,23 @@ STATE = "train_state.pt"
 
 @dataclass
 class TrainConfig:
-    epochs: int = 30
-    lr: float = 2e-4
-    weight_decay: float = 0.01
-    batch: int = 8
-    max_vertices: int = 28
-    max_layers: int = 48
-    max_tokens: int = 1200
-    rho: float = 0.0
-    balanced: bool = False  # stage2_loss(balanced=True): moving and still layers weigh alike
-    seed: int = 0
-    bf16: bool = False
-    threads: int | None = None
-    max_steps: int | None = None  # stop early (smoke tests, timing)
+    """One training run (one model; ``train_ensemble`` runs it from consecutive seeds).
+    The defaults are the paper's recipe."""
+
+    epochs: int = config_field(30, "epochs")
+    lr: float = config_field(2e-4, "AdamW learning rate")
+    weight_decay: float = config_field(0.01, "AdamW weight decay")
+    batch: int = config_field(8, "characters per step")
+    max_vertices: int = config_field(28, "vertices a layer per sample")
+    max_layers: int = config_field(48, "layers a character per sample")
+    max_tokens: int = config_field(1200, "tokens a sample")
+    rho: float = config_field(0.0, "amplitude weighting exponent ρ of Eq. 14")
+    balanced: bool = config_field(False, "weigh moving and still layers alike in the loss "
+                                  "(bunraku.animate.model.stage2_loss)")
+    seed: int = config_field(0, "random seed (subsampling, batch order, initialisation)")
+    bf16: bool = config_field(False, "bfloat16 autocast")
+    threads: int | None = config_field(None, "torch CPU threads (none: torch's)")
+    max_steps: int | None = config_field(None, "stop after this many steps (none: run every epoch)")
 
 
 def training_items(characters: list[Character], vocab: list[str]) -> list[tuple[int, int]]:
