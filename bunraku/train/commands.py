@@ -46,7 +46,7 @@ def load_packs(paths: list[str]):
     return chars, manifests
 
 
-def _recipe(args):
+def recipe_from_args(args):
     """The run's ``Recipe``: ``--config``, then the field options given, then ``--set``,
     then ``--variant`` (train only); a UserError line naming the option that a config
     refuses."""
@@ -72,7 +72,7 @@ def _train(args) -> int:
     from bunraku.train.loop import support, train_ensemble
 
     out = Path(args.output)
-    recipe = _recipe(args)
+    recipe = recipe_from_args(args)
     if out.exists() and not args.force and not args.resume:
         raise UserError(f"{out}: already exists (pass --force to replace it, or --resume)")
     chars, manifests = load_packs(args.pack)
@@ -140,7 +140,7 @@ def _eval(args) -> int:
     from bunraku.train import configs as C
     from bunraku.train.eval import ModelPredictor, cross_validate, evaluate, format_table, summarise
 
-    recipe = _recipe(args)
+    recipe = recipe_from_args(args)
     if args.cv:
         if not args.pack:
             raise UserError("--cv: needs --pack PACK...")
