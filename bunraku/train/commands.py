@@ -21,7 +21,6 @@ ALIASES = {"n_blocks": ("--blocks",), "n_heads": ("--heads",), "balanced": ("--b
 #: ``per_layer`` is ``--variant per-layer``.
 NO_FLAG = ("vocab_size", "appearance_dim", "per_layer")
 METAVARS = {"members": "K", "group_freqs": "M", "anchor_freqs": "M"}
-_METAVAR_OF = {float: "X"}
 
 
 def load_packs(paths: list[str]):
@@ -236,7 +235,7 @@ def _config_options(p) -> None:
         else:
             g.add_argument(*flags, dest=name, type=_typed(hint), default=argparse.SUPPRESS,
                            choices=tuple(VOCABS) if name == "vocab" else None,
-                           metavar=None if name == "vocab" else METAVARS.get(name, _METAVAR_OF.get(hint, "N")),
+                           metavar=None if name == "vocab" else METAVARS.get(name, "X" if hint is float else "N"),
                            help=help)
     g.add_argument("--no-appearance", dest="appearance_dim", action="store_const", const=None,
                    default=argparse.SUPPRESS, help="leave out the appearance term W_a·φ (no encoder at "
