@@ -153,7 +153,7 @@ def test_class_embedding_and_appearance_switches():
         with pytest.raises(ValueError, match="layer_class"):
             m(*args)
         # Without the appearance term the features are not read at all.
-        blind = KeyposeTransformer(dataclasses.replace(TINY, appearance=False)).eval()
+        blind = KeyposeTransformer(dataclasses.replace(TINY, appearance_dim=None)).eval()
         other = list(args)
         other[4] = torch.randn_like(args[4])
         assert blind.w_a is None and torch.equal(blind(*args)[0], blind(*other)[0])
@@ -330,10 +330,10 @@ def test_group_position_switch():
         assert m(*args, cls)[0].shape == (1, 7, 2)
         with pytest.raises(ValueError, match="layer_class"):
             m(*args)
-    assert KeyposeTransformer(TINY).cfg.group_freqs == -1  # off unless asked for
+    assert KeyposeTransformer(TINY).cfg.group_freqs is None  # off unless asked for
     m = KeyposeTransformer(dataclasses.replace(TINY, anchor_freqs=1)).eval()
     with torch.no_grad():
         assert m(*args, cls)[0].shape == (1, 7, 2)
         with pytest.raises(ValueError, match="layer_class"):
             m(*args)
-    assert KeyposeTransformer(TINY).cfg.anchor_freqs == -1
+    assert KeyposeTransformer(TINY).cfg.anchor_freqs is None
