@@ -1,4 +1,4 @@
-"""Time importing everything available (issue 3, step 6): every model of the npm corpus
+"""Time importing everything available: every model of the npm corpus
 cache and the Cubism 3+ samples, converted and written as bundles. Target: under 2
 minutes on 2 cores. Prints the total, the per-model medians, and the ratio to a baseline
 measured in the same run: loading every source model in its runtime without converting

@@ -6,7 +6,7 @@ and peak activation memory against T.
     .venv/bin/python benchmarks/bench_stage2.py [--reps 3] [--no-memory]
 
 Figures are medians of ``--reps`` runs. Baselines measured in the same run: the paper's
-untrained 5.1 M architecture for the forwards (the issue's reference figures were 2.44 s
+untrained 5.1 M architecture for the forwards (``docs/stack.md``: 2.44 s
 fp32 and 0.79 s bf16 for T = 1,873), and the paper's 1.39 s A800 total for this size of
 character (printed for reference, not re-measured).
 """

@@ -13,7 +13,7 @@ load time and frame time for the built-in example and a 60-layer rig.
 The 60-layer rig is the imported corpus bundle nearest 60 layers under
 /tmp/bunraku-corpus/bundles/ when there is one, else a synthetic one
 (benchmarks/synthetic.py, 60 disc layers x 242 triangles). No target on software GL; the
-issue's >= 60 fps target is for a machine with a GPU.
+>= 60 fps target is for a machine with a GPU.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Fidelity of every importable model against its source runtime (issue 3, step 3).
+"""Fidelity of every importable model against its source runtime.
 
 For each model (the npm cache of ``bunraku corpus fetch`` and the Cubism 3+ samples):
 layers, vertices, parameters of the 8 and of the 24 present, the vertex error of

@@ -1,4 +1,4 @@
-"""Augmentations of imported rigs (issue 3, step 5) and motion-curve parsing, on the
+"""Augmentations of imported rigs and motion-curve parsing, on the
 small npm Cubism 2 models and the Cubism 3+ samples."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Importing real Live2D models (issue 3): the two small npm Cubism 2 packages (fetched
+"""Importing real Live2D models: the two small npm Cubism 2 packages (fetched
 into the corpus cache once per session) and the Cubism 3+ samples of ../shared/data."""
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from bunraku.viewer.server import running
 
 pytestmark = pytest.mark.browser
 
-MIN_PSNR = 35.0  # dB, the bar for the viewer against the offline renderer
+MIN_PSNR = 35.0  # dB: the viewer's bar against the offline renderer (docs/viewer.md)
 POSE_TOL = 1e-5  # frame units
 
 

@@ -123,8 +123,7 @@ def _group_table() -> tuple[torch.Tensor, int]:
     """Subclass index -> part group index: the class, with the side for paired subclasses
     (eyes/iris_l, eyes/lash_l, eyes/white_l -> eye, left; mouth/lips, mouth/inner ->
     mouth). A brow is a group of its own: inside an eye's box that reached up to the brow,
-    where an eyelid lies would depend on how high each artist draws the brow (measured:
-    with brows in the eye group, blinks scored 0.75 / 0.78 held out; apart, 0.82 / 0.85)."""
+    where an eyelid lies would depend on how high each artist draws the brow."""
     names = []
     for s in SUBCLASS_IDS:
         cls, sub = s.split("/")

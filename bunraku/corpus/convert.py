@@ -1,4 +1,4 @@
-"""Source model -> Rig (issue 3, step 2).
+"""Source model -> Rig (``docs/corpus-import.md``, "Conversion").
 
 Each visible drawable becomes a layer with the drawable's id. Frames:
 

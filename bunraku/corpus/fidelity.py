@@ -1,4 +1,4 @@
-"""How closely an imported rig reproduces its source runtime (issue 3, step 3).
+"""How closely an imported rig reproduces its source runtime.
 
 All errors are Euclidean vertex distances in *source canvas pixels*, over the layers'
 drawables where the source defines them. The source composite is drawn from the atlases

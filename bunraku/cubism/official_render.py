@@ -1,7 +1,7 @@
 """Render a Cubism 3 model with the *official* Cubism renderer (live2d-py's OpenGL
 renderer) offscreen on headless EGL, as a check of our own renderer and exporter.
 
-Two traps (``../shared/docs/stack.md``): live2d-py ships private copies of the glvnd
+Three traps (``docs/stack.md``, "The official Cubism renderer"): live2d-py ships private copies of the glvnd
 libraries (libOpenGL, libGLX, libGLdispatch in ``live2d_py.libs/``), which never see a
 context made through the system EGL; and ``live2d.init()`` must run before EGL is
 initialised; and the renderer needs a compatibility-profile context. So the drawing runs in a child process that imports a private copy of the

@@ -1,6 +1,6 @@
 """Export a Rig as an Inochi2D puppet (``.inp``, INP1), and a strict reader for it.
 
-Layout (``../shared/docs/inochi2d-inp.md``): big-endian container ``TRNSRTS\\0`` + JSON
+Layout (``docs/inochi2d-inp.md``): big-endian container ``TRNSRTS\\0`` + JSON
 puppet + ``TEX_SECT`` with one PNG per layer. One Part per layer under the root node,
 placed as Inochi Creator places PSD layers (node at layer centre - canvas centre,
 vertices relative to the node, canvas pixels, y down). One Parameter per rig

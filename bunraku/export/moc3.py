@@ -2,7 +2,7 @@
 
 py-moc3 is the byte layer (section order, alignment, header, offset table); this module
 fills its sections from the exact structure of :mod:`bunraku.export.plan`. py-moc3's
-labels that are swapped (``../shared/docs/moc3.md``) are written by meaning:
+labels that are swapped (``docs/moc3.md``) are written by meaning:
 ``art_mesh.position_index_counts`` gets the vertex count, ``art_mesh.vertex_counts`` the
 triangle-index count, ``draw_order_group.min_draw_orders`` the maximum and
 ``max_draw_orders`` the minimum.

@@ -1,6 +1,6 @@
 """Export a Rig's layer stack (at rest) as a layered PSD, through psd-tools.
 
-The document is RGBA (``../shared/docs/stack.md``: with RGB, psd-tools turns layer alpha
+The document is RGBA (``docs/stack.md``, "PSD": with RGB, psd-tools turns layer alpha
 into a layer mask), canvas-sized; one pixel layer per rig layer, back to front, named
 after the layer, placed at its box, with its rest opacity. Layers nest in groups named
 by ``Layer.part`` ('/' separates levels); a run of consecutive layers shares a group, so

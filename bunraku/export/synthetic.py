@@ -1,5 +1,5 @@
 """A synthetic character rig of a given size, for sizing and exactness checks of the
-exporters (the 60-layer, 8-parameter case of issue 6) without third-party art.
+exporters (e.g. 60 layers, 8 parameters) without third-party art.
 
 Layers are grid meshes on a column of boxes. The upper two thirds are "head" layers that
 every head and body angle moves with a smooth, vertex-specific warp (a rotation about a

@@ -3,7 +3,7 @@
 ``csmHasMocConsistency`` accepts out-of-range triangle indices, keyform counts that do not
 match the binding grid, unsorted keys, wrong parameter ownership, bad texture indices and
 a swapped draw-order range, some of which crash ``csmUpdateModel`` later
-(``../shared/docs/moc3.md``). This module reads the bytes back through py-moc3 and checks
+(``docs/moc3.md``). This module reads the bytes back through py-moc3 and checks
 them all; it is run on every file the exporter writes.
 """
 

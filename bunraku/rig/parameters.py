@@ -1,6 +1,6 @@
 """Standard Live2D parameter ids, ranges and the paper's 8- and 24-parameter vocabularies.
 
-Source: ``shared/docs/parameters.md`` (Live2D's Standard Parameter List). Ranges are
+Source: ``docs/parameters.md`` (Live2D's Standard Parameter List). Ranges are
 defaults; a real model's own declared range overrides them.
 """
 

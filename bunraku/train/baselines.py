@@ -13,7 +13,7 @@ characters of a fold (``fit(train_characters)``); oracles read the artist's own 
   image-blind retrieval (``bunraku.animate.prior.MotionPrior``, which a model can also
   take as an input).
 - ``CharacterMeanOracle``: the character's own single mean displacement per
-  (parameter, key), applied to every vertex (the issue's 0.770 reference).
+  (parameter, key), applied to every vertex.
 - ``TranslationOracle``: each layer's own mean displacement (rigid translation).
 - ``FFDOracle(n)``: an n × n Bernstein lattice over each layer's rest bounding box fitted
   by least squares to that layer's field (the paper's expressiveness ceiling).

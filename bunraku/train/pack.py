@@ -6,7 +6,7 @@ appearance features (computed once here, with the named encoder), and every
 (parameter, keypose) record with the artist's displacement of every vertex. Each
 character carries its same-character group, so splits keep all files of a character on
 one side, and its licence category (``live2d-original`` or ``third-party``, after
-``shared/data/README.md``), so a shipped model can be trained on originals only.
+``docs/corpus.md``, "Licences"), so a shipped model can be trained on originals only.
 
 ``--mesh generated`` replaces each layer's artist mesh by the mesh generated from alpha
 (what inference sees) with the ground truth transferred onto it

@@ -1,6 +1,6 @@
 """Driving the viewer page in headless Chromium: Debian's ``chromium`` through Playwright's
 Python package (never ``playwright install``, which downloads a browser). The flags are the
-ones measured to work without a display or GPU (``../shared/docs/stack.md``, "The browser"):
+ones measured to work without a display or GPU (``docs/stack.md``, "The browser"):
 WebGL2 then runs on SwiftShader. Used by the browser tests and ``benchmarks/bench_viewer.py``.
 """
 

@@ -8,7 +8,7 @@ the region covered by the layers in front, ``CompletionNet`` predicts, on a squa
 around the layer (``crop_box``, ``SIZE`` px), where the layer continues: a logit per
 pixel, and only pixels covered in front are ever added. The colour there is the
 classical pull-push fill of the visible colour (``infer``): a network that also
-predicted a correction to it measured 2% worse colour L1 on held-out characters
+predicted a correction to it did worse on held-out characters
 (``benchmarks/bench_completion.py``), so colour stays classical.
 
 Trained on the real rigs' part layers (``corpus.gt_stack``), whose hidden pixels are

@@ -53,9 +53,8 @@ from bunraku.rig.taxonomy import mirror_subclass
 
 MIN_AREA = 0.002
 MIN_PX = 24
-# Chosen on the held-out benchmark (``bench_stage1.py``) among 0.5, 1, 2 and 4% (penalised
-# alpha-IoU of a draft 0.164 / 0.163 / 0.160 / 0.152, one layer per subclass 0.144); on
-# training rigs, whose segmentation is cleaner, all five score 0.266-0.268.
+# Chosen on the held-out benchmark (``bench_stage1.py``) among 0.5, 1, 2 and 4 %
+# (docs/history/stage1-log.md).
 SPLIT_AREA = 0.01
 EXTEND_PX = 2
 FEATHER_SIGMA = 0.7

@@ -14,7 +14,7 @@ known. From a rig at a pose this module makes:
   drawables in the pose's draw order (each run rendered alone at the pose), so that
   the stack recomposes the render.
 
-Licences (``../shared/data/README.md``): only Live2D original characters may train a
+Licences (``docs/corpus.md``): only Live2D original characters may train a
 shipped model; ``CHARACTERS`` lists each sample folder's character group (all files of
 a character on one side of any split) and whether it is an original.
 """
