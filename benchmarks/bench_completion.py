@@ -24,14 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from bunraku.decompose.fill import pull_push  # noqa: E402
-from bunraku.decompose.learned import completion  # noqa: E402
-from bunraku.decompose.learned.completion import CompletionNet, layer_cases  # noqa: E402
-from bunraku.decompose.learned.infer import COMPLETION_NAME, hull_mask, shipped_weights  # noqa: E402
-from bunraku.decompose.learned.weights import load_weights  # noqa: E402
+from bunraku.decompose.fill import pull_push
+from bunraku.decompose.learned import completion
+from bunraku.decompose.learned.completion import CompletionNet, layer_cases
+from bunraku.decompose.learned.infer import COMPLETION_NAME, hull_mask, shipped_weights
+from bunraku.decompose.learned.weights import load_weights
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def classical(rgb: np.ndarray, visible: np.ndarray, covered: np.ndarray) -> np.ndarray:

@@ -9,18 +9,17 @@ import io
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _util import median_time  # noqa: E402
+from _util import median_time
 
-from bunraku.example import example_bundle_path  # noqa: E402
-from bunraku.export import atlas  # noqa: E402
-from bunraku.export.inochi2d import inp_bytes  # noqa: E402
-from bunraku.export.moc3 import build_moc3  # noqa: E402
-from bunraku.export.plan import plan  # noqa: E402
-from bunraku.export.psd import build_psd  # noqa: E402
-from bunraku.export.synthetic import synthetic_character  # noqa: E402
-from bunraku.rig import load  # noqa: E402
-from bunraku.rig.bundle import rig_to_files  # noqa: E402
+from bunraku.example import example_bundle_path
+from bunraku.export import atlas
+from bunraku.export.inochi2d import inp_bytes
+from bunraku.export.moc3 import build_moc3
+from bunraku.export.plan import plan
+from bunraku.export.psd import build_psd
+from bunraku.testing import synthetic_character
+from bunraku.rig import load
+from bunraku.rig.bundle import rig_to_files
 
 
 def cubism_moc(rig, full_grid: bool) -> bytes:

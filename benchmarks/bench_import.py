@@ -17,11 +17,11 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from bunraku.corpus import find_models, load_source  # noqa: E402
-from bunraku.corpus.fetch import cache_dir  # noqa: E402
+from bunraku.corpus import find_models, load_source
+from bunraku.corpus.fetch import cache_dir
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _one(job: tuple[str, str]) -> tuple[str, float, int, float]:

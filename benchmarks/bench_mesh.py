@@ -19,11 +19,10 @@ import cv2
 import numpy as np
 from scipy.spatial import Delaunay
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _util import median_time  # noqa: E402
+from _util import median_time
 
-from bunraku.example import build_example_rig  # noqa: E402
-from bunraku.mesh import grid_mesh, mesh_from_alpha  # noqa: E402
+from bunraku.example import build_example_rig
+from bunraku.mesh import grid_mesh, mesh_from_alpha
 
 BUDGET = 110
 

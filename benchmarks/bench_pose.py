@@ -8,13 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _util import median_time  # noqa: E402
-from synthetic import synthetic_rig  # noqa: E402
+from _util import median_time
+from bunraku.testing import disc_rig as synthetic_rig
 
-from bunraku.example import build_example_rig  # noqa: E402
-from bunraku.rig import Poser  # noqa: E402
-from bunraku.rig.parameters import VOCAB_24  # noqa: E402
+from bunraku.example import build_example_rig
+from bunraku.rig import Poser
+from bunraku.rig.parameters import VOCAB_24
 
 
 def naive_pose(rig, values):

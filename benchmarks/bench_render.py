@@ -8,12 +8,11 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _util import median_time  # noqa: E402
-from synthetic import synthetic_rig  # noqa: E402
+from _util import median_time
+from bunraku.testing import disc_rig as synthetic_rig
 
-from bunraku.render import Renderer  # noqa: E402
-from bunraku.render.reference import render_reference  # noqa: E402
+from bunraku.render import Renderer
+from bunraku.render.reference import render_reference
 
 TARGET_FPS = 25.0
 

@@ -26,17 +26,17 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+
+from _util import median_time
+
+from bunraku.bench.stage1 import aggregate_stage1, composite, score_stage1
+from bunraku.decompose.learned import LearnedDecomposer
+from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples, random_pose
+from bunraku.decompose.single import SingleLayerDecomposer
+from bunraku.decompose.stack import LayerStack
+from bunraku.render import render
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from _util import median_time  # noqa: E402
-
-from bunraku.bench.stage1 import aggregate_stage1, composite, score_stage1  # noqa: E402
-from bunraku.decompose.learned import LearnedDecomposer  # noqa: E402
-from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples, random_pose  # noqa: E402
-from bunraku.decompose.single import SingleLayerDecomposer  # noqa: E402
-from bunraku.decompose.stack import LayerStack  # noqa: E402
-from bunraku.render import render  # noqa: E402
 
 SIZE = 512
 FIELDS = ("iou_full", "rgb_l1_full", "psnr", "ssim", "iou_pen", "rgb_l1_pen", "cost_pen",

@@ -42,20 +42,20 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+
+from _util import median_time
+
+from bunraku.animate.checkpoint import load as load_checkpoint
+from bunraku.pipeline import PREVIEW_PARAMS, animate_to_bundle, rig_from_stack
+from bunraku.animate.infer import animate_rig
+from bunraku.render.compare import psnr, ssim
+from bunraku.decompose.flat import decompose_image, make_decomposer
+from bunraku.decompose.learned import LearnedDecomposer
+from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples
+from bunraku.decompose import write_stack
+from bunraku.render import loop_values, render, render_frames
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from _util import median_time  # noqa: E402
-
-from bunraku.animate.checkpoint import load as load_checkpoint  # noqa: E402
-from bunraku.pipeline import PREVIEW_PARAMS, animate_to_bundle, rig_from_stack  # noqa: E402
-from bunraku.animate.infer import animate_rig  # noqa: E402
-from bunraku.render.compare import psnr, ssim  # noqa: E402
-from bunraku.decompose.flat import decompose_image, make_decomposer  # noqa: E402
-from bunraku.decompose.learned import LearnedDecomposer  # noqa: E402
-from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples  # noqa: E402
-from bunraku.decompose import write_stack  # noqa: E402
-from bunraku.render import loop_values, render, render_frames  # noqa: E402
 
 SIZE = 512
 WHITE = (255, 255, 255)

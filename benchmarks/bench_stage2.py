@@ -25,10 +25,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _util import median_time  # noqa: E402
+from _util import median_time
 
-from bunraku.animate.data import MOVE_GATE  # noqa: E402
+from bunraku.animate.data import MOVE_GATE
 
 TARGET_S = 1.0
 PAPER_GPU_TOTAL_S = 1.39

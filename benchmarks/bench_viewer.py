@@ -25,14 +25,13 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from synthetic import synthetic_rig  # noqa: E402
+from bunraku.testing import disc_rig as synthetic_rig
 
-from bunraku.example import example_bundle_path  # noqa: E402
-from bunraku.render import Renderer  # noqa: E402
-from bunraku.rig import BundleError, load, save  # noqa: E402
-from bunraku.viewer.browser import CHROMIUM, launch, open_viewer  # noqa: E402
-from bunraku.viewer.server import running  # noqa: E402
+from bunraku.example import example_bundle_path
+from bunraku.render import Renderer
+from bunraku.rig import BundleError, load, save
+from bunraku.viewer.browser import CHROMIUM, launch, open_viewer
+from bunraku.viewer.server import running
 
 CORPUS = Path("/tmp/bunraku-corpus/bundles")
 VIEWPORT = {"width": 1280, "height": 800}

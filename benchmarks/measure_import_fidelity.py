@@ -21,15 +21,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from bunraku.corpus import find_models, load_source  # noqa: E402
-from bunraku.corpus import bundle_names as _bundle_names  # noqa: E402
-from bunraku.corpus.convert import to_rig  # noqa: E402
-from bunraku.corpus.fetch import cache_dir  # noqa: E402
-from bunraku.render.compare import psnr  # noqa: E402
-from bunraku.corpus.fidelity import Checker, over_white, source_composite  # noqa: E402
+from bunraku.corpus import find_models, load_source
+from bunraku.corpus import bundle_names as _bundle_names
+from bunraku.corpus.convert import to_rig
+from bunraku.corpus.fetch import cache_dir
+from bunraku.render.compare import psnr
+from bunraku.corpus.fidelity import Checker, over_white, source_composite
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def official(model: Path, size: tuple[int, int]):

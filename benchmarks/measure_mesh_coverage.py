@@ -36,6 +36,7 @@ from bunraku.mesh import extend_artist_mesh, grid_mesh, mesh_from_alpha, mesh_st
 from bunraku.mesh.overlay import overlay
 
 REPO = Path(__file__).resolve().parents[1]
+
 SAMPLES = REPO.parent / "shared" / "data" / "live2d-samples" / "cubism3"
 OUT = REPO / "out" / "mesh"
 MARGIN = 8  # texels around a drawable's UV box, to catch rim drawn outside its mesh

@@ -29,3 +29,12 @@ def starts(counts) -> np.ndarray:
     """(n+1,) int64 boundaries of consecutive runs of ``counts`` items: run i is
     ``[starts[i], starts[i+1])``."""
     return np.concatenate([[0], np.cumsum(np.asarray(counts, np.int64))]).astype(np.int64)
+
+
+def grid_triangles(nx: int, ny: int) -> np.ndarray:
+    """(2 (nx-1) (ny-1), 3) int32 triangles of a grid of ``nx`` x ``ny`` vertices indexed
+    row by row: each cell's two halves in turn, both counter-clockwise on screen (y down)
+    and split along the same diagonal."""
+    i = (np.arange(ny - 1)[:, None] * nx + np.arange(nx - 1)[None, :]).ravel()
+    tri = np.concatenate([np.stack([i, i + 1, i + nx], 1), np.stack([i + 1, i + nx + 1, i + nx], 1)])
+    return tri.reshape(2, -1, 3).transpose(1, 0, 2).reshape(-1, 3).astype(np.int32)

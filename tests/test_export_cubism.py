@@ -15,7 +15,7 @@ from bunraku.export import atlas
 from bunraku.export.cubism import cubism_files, export_cubism, physics3_json, unknown_parameter_warnings
 from bunraku.export.moc3 import build_moc3, decimal_places
 from bunraku.export.plan import plan
-from bunraku.export.synthetic import synthetic_character
+from bunraku.testing import synthetic_character
 from bunraku.export.validate import MocInvalid, validate_moc3
 from bunraku.export.verify import verify
 from bunraku.rig import Canvas, Layer, Mesh, Parameter, Rig, Track, load

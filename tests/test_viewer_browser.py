@@ -15,6 +15,7 @@ import pytest
 from PIL import Image
 
 from bunraku.render.compare import psnr
+from bunraku.testing import pose_paths_rig
 from bunraku.example import example_bundle_path
 from bunraku.render import Renderer
 from bunraku.render.textures import downsample2, premultiply
@@ -64,43 +65,6 @@ def values(page) -> dict[str, float]:
     return page.evaluate("window.bunraku.values()")
 
 
-def synthetic_rig() -> Rig:
-    """4 layers exercising every pose.py path: shared and separate key lists, a
-    single-key track, opacity and draw-order tracks."""
-    rng = np.random.default_rng(7)
-    cv = Canvas(320, 240)
-    g = np.linspace(0, 1, 5)
-    uv = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
-    idx = np.arange(25).reshape(5, 5)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
-    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    layers = []
-    for i in range(4):
-        w, h = 60 + 10 * i, 50 + 8 * i
-        x, y = 40 + 50 * i, 30 + 30 * i
-        tex = np.zeros((h, w, 4), np.uint8)
-        tex[..., :3] = rng.integers(0, 256, 3)
-        yy, xx = np.mgrid[:h, :w]
-        tex[..., 3] = np.where(np.hypot(xx - w / 2, yy - h / 2) < min(w, h) / 2.2, 220, 0)
-        layers.append(Layer(f"L{i}", f"layer {i}", "torso/garment", tex, (x, y, w, h),
-                            Mesh(cv.to_frame(uv * [w, h] + [x, y]), tris, uv), opacity=1.0 - 0.1 * i))
-    params = [Parameter("P1", -1, 0, 1), Parameter("P2", 0, 0, 1), Parameter("P3", -30, 0, 30)]
-
-    def offs(k):
-        return rng.normal(0, 0.02, (k, 25, 2))
-
-    tracks = [
-        Track("L0", "P1", [-1, 0, 1], offs(3)),
-        Track("L1", "P1", [-1, 0, 1], offs(3)),
-        Track("L1", "P2", [0, 0.5, 1], offs(3), opacity=[0.9, 0.5, 0.0]),
-        Track("L2", "P2", [0, 0.5, 1], offs(3), draw_order=[2, 2.5, 3.5]),
-        Track("L3", "P3", [10.0], offs(1)),
-        Track("L3", "P1", [-1, 1], offs(2), draw_order=[0.5, 3]),
-        Track("L0", "P3", [-30, -5, 7.5, 30], offs(4), opacity=[1, 0.2, 0.6, 1]),
-    ]
-    return Rig(cv, layers, params, tracks, {"name": "synthetic"})
-
-
 def random_values(rig: Rig, rng, n: int) -> list[dict[str, float]]:
     """Values across and beyond each range (clamping), partial dicts, and exact keys."""
     out = []
@@ -140,7 +104,7 @@ def test_pose_js_matches_python(browser, example, tmp_path, page_errors):
     assert state == "ready"
     assert_pose_equal(page, rig, random_values(rig, np.random.default_rng(0), 40))
     page.close()
-    syn = synthetic_rig()
+    syn = pose_paths_rig()
     save(syn, tmp_path / "syn.bunraku")
     with running(tmp_path / "syn.bunraku") as s:
         page, state = viewer(browser, s.url, page_errors)

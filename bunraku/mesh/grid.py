@@ -12,6 +12,7 @@ import warnings
 import cv2
 import numpy as np
 
+from bunraku.geometry import grid_triangles
 from bunraku.mesh.alpha import EmptyLayerWarning, MeshResult, compact, empty_result
 from bunraku.mesh.contour import content_mask, silhouette
 
@@ -40,11 +41,7 @@ def grid_mesh(alpha: np.ndarray, n_vertices: int, threshold: int = 4, dilate_px:
     nx, ny = grid_shape(n_vertices, bw, bh)
     gx, gy = np.meshgrid(np.linspace(x0, x0 + bw, nx), np.linspace(y0, y0 + bh, ny))
     pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    i = np.arange(ny - 1)[:, None] * nx + np.arange(nx - 1)[None, :]
-    i = i.ravel()
-    # Both halves on-screen counter-clockwise (positive area, y down).
-    tri = np.concatenate([np.stack([i, i + 1, i + nx], 1), np.stack([i + 1, i + nx + 1, i + nx], 1)])
-    tri = tri.reshape(2, -1, 3).transpose(1, 0, 2).reshape(-1, 3).astype(np.int32)
+    tri = grid_triangles(nx, ny)
     if drop_faces:
         sil = silhouette(alpha, threshold, dilate_px)
         tri = tri[sil.lookup(sil.dilated, pts[tri].mean(axis=1))]
