@@ -15,8 +15,8 @@ known. From a rig at a pose this module makes:
   the stack recomposes the render.
 
 Licences (``docs/corpus.md``): only Live2D original characters may train a
-shipped model; ``CHARACTERS`` lists each sample folder's character group (all files of
-a character on one side of any split) and whether it is an original.
+shipped model. Each sample folder's character group (all files of a character on one
+side of any split) and licence come from ``bunraku.corpus.characters``.
 """
 
 from __future__ import annotations
@@ -29,22 +29,11 @@ import numpy as np
 from bunraku.decompose.crop import crop_to_alpha
 from bunraku.decompose.stack import LayerStack, StackLayer
 from bunraku.rig.model import Rig
+from bunraku.corpus.characters import character_group, licence_category
 from bunraku.decompose.learned.inputs import BACKGROUND, N_LABELS
 from bunraku.rig.taxonomy import SUBCLASS_IDS
 
 
-# sample folder -> (character group, Live2D original character?)
-CHARACTERS: dict[str, tuple[str, bool]] = {
-    "Epsilon": ("epsilon", True), "Gantzert_Felixander": ("gantzert", True),
-    "Haru": ("haru", True), "haru2": ("haru", True), "Hiyori": ("hiyori", True),
-    "Kei": ("kei", True), "Mao": ("mao", True), "Mao_sdk4": ("mao", True),
-    "Mark": ("mark", True), "Rice": ("rice", True), "Wanko": ("wanko", True),
-    "wanko_touch": ("wanko", True), "chitose": ("chitose", True), "haruto": ("haruto", True),
-    "hibiki": ("hibiki", True), "hijiki": ("hijiki", True), "tororo": ("hijiki", True),
-    "izumi": ("izumi", True), "koharu": ("koharu", True), "nito": ("nito", True),
-    "shizuku": ("shizuku", True), "simple": ("simple", True), "tsumiki": ("tsumiki", True),
-    "Natori": ("natori", False), "Ren": ("ren", False), "Unitychan": ("unitychan", False),
-}
 # Held out by character group (chosen before any training: a spread of full-body,
 # upper-body, male, female and chibi rigs).
 HELD_OUT_GROUPS = ("hiyori", "haruto", "koharu", "rice")
@@ -62,7 +51,7 @@ PALETTE = _palette()
 @dataclasses.dataclass
 class CorpusRig:
     name: str  # model file stem
-    folder: str  # sample folder (a key of CHARACTERS)
+    folder: str  # sample folder
     group: str
     original: bool
     rig: Rig
@@ -70,8 +59,9 @@ class CorpusRig:
 
 def import_samples(samples_dir: Path, cache_dir: Path, max_size: int = 512,
                    progress=None) -> list[CorpusRig]:
-    """Every ``*.model3.json`` under ``samples_dir`` whose folder is in ``CHARACTERS``,
-    imported with ``bunraku.corpus`` (cached as bundles in ``cache_dir``)."""
+    """Every ``*.model3.json`` under ``samples_dir``, imported with ``bunraku.corpus``
+    (cached as bundles in ``cache_dir``), with its folder's character group and licence
+    category (``bunraku.corpus.characters``)."""
     from bunraku.corpus import find_models, load_source
     from bunraku.corpus.convert import to_rig
     from bunraku.rig.bundle import load, save
@@ -80,9 +70,8 @@ def import_samples(samples_dir: Path, cache_dir: Path, max_size: int = 512,
     models = [m for m in find_models(samples_dir) if m.name.endswith(".model3.json")]
     for m in models:
         folder = m.relative_to(samples_dir).parts[0]
-        if folder not in CHARACTERS:
-            continue
-        group, original = CHARACTERS[folder]
+        group = character_group(folder)
+        original = licence_category(group) == "live2d-original"
         name = m.name[: -len(".model3.json")]
         bundle = cache_dir / f"{folder}__{name}.bunraku"
         if bundle.is_dir():
