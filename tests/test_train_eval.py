@@ -146,7 +146,7 @@ def test_pack_round_trip(tmp_path, example_char):
 def test_a_second_packs_copy_of_a_file_trains_but_is_never_scored(tmp_path, example_char):
     """The same character packed with artist and with generated meshes: its second copy
     is a training-only copy, so CV scores the file once, and its fold never trains on it."""
-    from bunraku.cli.train import load_packs
+    from bunraku.train.pack import load_packs
 
     other = dataclasses.replace(example_char, name="other", group="other")
     write_pack(tmp_path / "a", [example_char, other], "enc", "artist", {})

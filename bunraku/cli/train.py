@@ -23,28 +23,6 @@ NO_FLAG = ("vocab_size", "appearance_dim", "per_layer")
 METAVARS = {"members": "K", "group_freqs": "M", "anchor_freqs": "M"}
 
 
-def load_packs(paths: list[str]):
-    """All characters of the packs (one encoder across them) and their manifests.
-
-    A file that an earlier pack already holds (the same character with the other mesh:
-    ``corpus pack --mesh generated``) comes in as a training-only copy, flagged
-    ``augmented = "mesh:<mesh>"``: it is trained on, and cross-validation scores each file
-    once, on the first pack's meshes, and never trains on a held-out group's copies."""
-    from bunraku.train.pack import read_pack
-
-    chars, manifests, seen = [], [], set()
-    for p in paths:
-        c, m = read_pack(p)
-        chars += [dataclasses.replace(x, augmented=f"mesh:{m['mesh']}")
-                  if x.name in seen and not x.augmented else x for x in c]
-        seen |= {x.name for x in c if not x.augmented}
-        manifests.append(m)
-    encs = {m["encoder"] for m in manifests}
-    if len(encs) > 1:
-        raise UserError(f"--pack: the packs use different appearance encoders ({', '.join(sorted(encs))})")
-    return chars, manifests
-
-
 def recipe_from_args(args):
     """The run's ``Recipe``: ``--config``, then the field options given, then ``--set``,
     then ``--variant`` (train only); a UserError line naming the option that a config
@@ -69,6 +47,7 @@ def _train(args) -> int:
     from bunraku.train import configs as C
     from bunraku.train.card import model_card
     from bunraku.train.loop import support, train_ensemble
+    from bunraku.train.pack import load_packs
 
     out = Path(args.output)
     recipe = recipe_from_args(args)
@@ -109,22 +88,6 @@ def _train(args) -> int:
     return 0
 
 
-def _characters_from_bundles(paths: list[str], encoder: str):
-    from bunraku.animate.appearance import FeatureCache, get_encoder
-    from bunraku.train.pack import bundle_group, bundle_name, find_bundles
-    from bunraku.rig.bundle import load
-    from bunraku.animate.data import character_from_rig
-
-    cache = FeatureCache(get_encoder(encoder))
-    out = []
-    for b in find_bundles(paths):
-        rig = load(b)
-        c = character_from_rig(rig, bundle_name(b), cache.features([l.texture for l in rig.layers]))
-        c.group = bundle_group(b, rig)
-        out.append(c)
-    return out
-
-
 def _print_summary(title: str, s: dict) -> None:
     print(f"{title}: {s['characters']} characters, cos mean {s['cos_mean']:.3f} median {s['cos_median']:.3f}, "
           f"area-weighted mean {s['cos_area_mean']:.3f} median {s['cos_area_median']:.3f}, "
@@ -138,6 +101,7 @@ def _eval(args) -> int:
     from bunraku.bench.stage2 import ModelPredictor, evaluate, format_table, summarise
     from bunraku.train import configs as C
     from bunraku.train.eval import cross_validate
+    from bunraku.train.pack import load_packs
 
     recipe = recipe_from_args(args)
     if args.cv:
@@ -165,7 +129,9 @@ def _eval(args) -> int:
     from bunraku.animate.checkpoint import load as load_ckpt
 
     ckpt = load_ckpt(args.checkpoint)
-    chars = _characters_from_bundles(args.bundles, ckpt.encoder)
+    from bunraku.train.pack import characters_from_bundles
+
+    chars = characters_from_bundles(args.bundles, ckpt.encoder)
     data_params = sorted({r.param for c in chars for r in c.records})
     unmapped = [p for p in data_params if p not in ckpt.vocab]
     triples = evaluate(ModelPredictor(ckpt.model, ckpt.vocab, recipe.train.bf16), chars, args.params, args.layers)

@@ -23,9 +23,8 @@ record holding its character's whole vertex set.
 
 from __future__ import annotations
 
+import dataclasses
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -264,3 +263,39 @@ def read_pack(path: Path | str) -> tuple[list[Character], dict]:
             )
         out.append(c)
     return out, manifest
+
+
+def load_packs(paths: list[str]):
+    """All characters of the packs (one encoder across them) and their manifests.
+
+    A file that an earlier pack already holds (the same character with the other mesh:
+    ``corpus pack --mesh generated``) comes in as a training-only copy, flagged
+    ``augmented = "mesh:<mesh>"``: it is trained on, and cross-validation scores each file
+    once, on the first pack's meshes, and never trains on a held-out group's copies."""
+    chars, manifests, seen = [], [], set()
+    for p in paths:
+        c, m = read_pack(p)
+        chars += [dataclasses.replace(x, augmented=f"mesh:{m['mesh']}")
+                  if x.name in seen and not x.augmented else x for x in c]
+        seen |= {x.name for x in c if not x.augmented}
+        manifests.append(m)
+    encs = {m["encoder"] for m in manifests}
+    if len(encs) > 1:
+        raise UserError(f"--pack: the packs use different appearance encoders ({', '.join(sorted(encs))})")
+    return chars, manifests
+
+
+def characters_from_bundles(paths: list[str], encoder: str) -> list[Character]:
+    """Characters (with records, grouped as packs group them) straight from bundles, for
+    scoring without a pack."""
+    from bunraku.animate.appearance import FeatureCache, get_encoder
+    from bunraku.rig.bundle import load
+
+    cache = FeatureCache(get_encoder(encoder))
+    out = []
+    for b in find_bundles(paths):
+        rig = load(b)
+        c = character_from_rig(rig, bundle_name(b), cache.features([l.texture for l in rig.layers]))
+        c.group = bundle_group(b, rig)
+        out.append(c)
+    return out
