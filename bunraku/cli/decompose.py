@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import sys
 
+from bunraku.decompose.flat import DECOMPOSERS
 from bunraku.fsio import check_output
-from bunraku.decompose.flat import DECOMPOSERS, decompose_image, make_decomposer
-from bunraku.decompose.load import is_layered_input, load_layer_stack
-from bunraku.decompose.pngstack import write_stack
 
 
 def _decompose(args) -> int:
+    from bunraku.decompose.flat import decompose_image, make_decomposer
+    from bunraku.decompose.load import is_layered_input, load_layer_stack
+    from bunraku.decompose.pngstack import write_stack
+
     check_output(args.output, args.force, kind="stack")
     if is_layered_input(args.input):
         stack = load_layer_stack(args.input)
