@@ -22,10 +22,11 @@ from bunraku.errors import UserError
 MAX_PIXELS = 4096 * 4096
 
 
-def check_size(what: str, width: int, height: int, max_pixels: int = MAX_PIXELS) -> None:
-    """Raise ``UserError`` for an empty or over-large image (sizes in pixels)."""
-    if width < 2 or height < 2:
-        raise UserError(f"{what}: the image is {width}x{height} pixels; at least 2x2 is needed")
+def check_size(what: str, width: int, height: int, max_pixels: int = MAX_PIXELS, min_side: int = 2) -> None:
+    """Raise ``UserError`` for an image smaller than ``min_side`` a side or over
+    ``max_pixels`` (sizes in pixels)."""
+    if width < min_side or height < min_side:
+        raise UserError(f"{what}: the image is {width}x{height} pixels; at least {min_side}x{min_side} is needed")
     if width * height > max_pixels:
         side = int(max_pixels ** 0.5)
         raise UserError(
@@ -48,9 +49,7 @@ def read_rgba(source: str | Path | bytes, what: str | None = None, max_pixels: i
             warnings.simplefilter("ignore")
             with Image.open(fp) as im:
                 w, h = im.size
-                if w < min_side or h < min_side:
-                    raise UserError(f"{name}: the image is {w}x{h} pixels; at least {min_side}x{min_side} is needed")
-                check_size(name, w, h, max_pixels)
+                check_size(name, w, h, max_pixels, min_side)
                 if im.mode in ("I;16", "I;16B", "I;16L", "I"):
                     # 16-bit greyscale: scale to 8 bits rather than clip
                     a = np.asarray(im, dtype=np.float64)
