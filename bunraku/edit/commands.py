@@ -13,6 +13,23 @@ from bunraku.edit.write import edited_files, write_verified
 from bunraku.errors import UserError
 
 
+def _check_values(args) -> None:
+    """Raise ``UserError`` for a numeric option no edit can use: NaN or infinite (a NaN hue
+    would zero the red channel and still verify), or out of range."""
+    ops.check_finite(("--hue", args.hue), ("--saturation", args.saturation), ("--value", args.value),
+                     ("--tolerance", args.tolerance), ("--skin-tolerance", args.skin_tolerance))
+    if args.skin_tolerance is not None and args.skin_tolerance < 0:
+        raise UserError("--skin-tolerance: must be >= 0 (a CIELAB Delta E)")
+    if args.preview:
+        from bunraku.render.gl import MAX_SIDE
+
+        # the renderer's own limit, checked before the bundle is written rather than after
+        if not 1 <= args.preview_size <= MAX_SIDE:
+            raise UserError(f"--preview-size {args.preview_size}: must be between 1 and {MAX_SIDE}")
+    if args.steps is not None and args.steps < 1:
+        raise UserError(f"--steps {args.steps}: must be at least 1")
+
+
 def _operation(args) -> str:
     chosen = [name for name, on in (
         ("hsv", any(v is not None for v in (args.hue, args.saturation, args.value))),
@@ -64,6 +81,7 @@ def _edit(args) -> int:
         if Path(args.preview).suffix.lower() != ".png":
             raise UserError(f"--preview {args.preview}: the contact sheet is written as .png")
         check_output(args.preview, args.force)
+    _check_values(args)
     op = _operation(args)
     rig = load_bundle(src)
     picked = select_layers(rig, args.layer, where=str(src))

@@ -8,14 +8,17 @@ original RGB of the protected pixels. Textures are straight-alpha RGBA, sRGB.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
 from PIL import Image
 
 from bunraku.errors import UserError
+from bunraku.images import read_rgba
 from bunraku.rig import Rig
 
 # Layers whose visible pixels define "skin" for --protect-skin (taxonomy subclasses that
@@ -66,9 +69,18 @@ def parse_color(text: str, option: str) -> np.ndarray:
     raise UserError(f"{option} {text!r}: expected a colour as #RRGGBB or R,G,B with 0-255 values")
 
 
+def check_finite(*options: tuple[str, float | None]) -> None:
+    """Raise ``UserError`` naming the first (option, value) whose value is NaN or infinite
+    (``None``, an option not given, passes): no edit has a meaning for them."""
+    for option, v in options:
+        if v is not None and not math.isfinite(v):
+            raise UserError(f"{option} {v}: must be a finite number")
+
+
 def hsv_shift(rgb: np.ndarray, hue: float = 0.0, saturation: float = 1.0, value: float = 1.0) -> np.ndarray:
     """Rotate hue by ``hue`` degrees and scale saturation and value by the given factors
     (1 = unchanged; results clipped to [0, 1]). HSV of sRGB, float precision."""
+    check_finite(("--hue", hue), ("--saturation", saturation), ("--value", value))
     if saturation < 0 or value < 0:
         raise UserError("--saturation/--value: factors must be >= 0 (1 leaves the channel unchanged)")
     hsv = cv2.cvtColor(_to_float(rgb), cv2.COLOR_RGB2HSV)
@@ -86,6 +98,7 @@ def color_distance(rgb: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def map_color(rgb: np.ndarray, src: np.ndarray, dst: np.ndarray, tolerance: float) -> np.ndarray:
     """Recolour the pixels within ``tolerance`` (Delta E 76) of ``src``: each is moved by
     the CIELAB difference ``dst - src``, so shading inside the matched range is kept."""
+    check_finite(("--tolerance", tolerance))
     if tolerance < 0:
         raise UserError("--tolerance: must be >= 0 (a CIELAB Delta E)")
     hit = color_distance(rgb, src) <= tolerance
@@ -98,14 +111,11 @@ def map_color(rgb: np.ndarray, src: np.ndarray, dst: np.ndarray, tolerance: floa
 
 def load_image_rgb(path: str) -> np.ndarray:
     """An image file's RGB as (h, w, 3) uint8 (any alpha it has is dropped: the layer's
-    own alpha is restored after the edit)."""
-    try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGB"))
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such image") from None
-    except Exception as e:  # Pillow raises many types for unreadable files
-        raise UserError(f"{path}: unreadable image ({type(e).__name__}: {e})") from None
+    own alpha is restored after the edit). Read by :func:`bunraku.images.read_rgba`, so
+    the tool's one pixel limit holds (checked on the header, before decoding)."""
+    if not Path(path).exists():
+        raise UserError(f"{path}: no such image")
+    return np.ascontiguousarray(read_rgba(path, min_side=1)[..., :3])
 
 
 def replace_rgb(shape: tuple[int, int], image: np.ndarray, fit: bool, source: str = "--replace") -> np.ndarray:

@@ -13,14 +13,19 @@ the writer's name) may differ.
 from __future__ import annotations
 
 import json
+import os
+import stat
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
 from bunraku.errors import UserError
 from bunraku.rig import Rig, load
-from bunraku.rig.bundle import BUFFER_NAME, RIG_JSON, texture_paths
+from bunraku.rig.bundle import BUFFER_NAME, RIG_JSON, BundleError, texture_paths
+
+# rig.json keys an edit may change wherever they occur (texture paths, buffer offsets).
+_EDITABLE_KEYS = frozenset({"byte_offset", "texture"})
 
 
 class EditVerificationError(UserError):
@@ -58,35 +63,94 @@ def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
-def _structure(doc: dict) -> dict:
-    """rig.json with what an edit may change removed: texture paths, buffer offsets and
-    length, and the generator string."""
-    def strip(x):
-        if isinstance(x, dict):
-            return {k: strip(v) for k, v in x.items() if k not in ("byte_offset", "texture")}
-        if isinstance(x, list):
-            return [strip(v) for v in x]
-        return x
+def same_tree(a, b, same_leaf=lambda x, y: x == y, skip: frozenset[str] = frozenset()) -> bool:
+    """Whether two parsed-JSON trees are equal, dict keys in ``skip`` ignored at every
+    depth and leaves compared with ``same_leaf``. Iterative, so any nesting depth the
+    JSON parser accepted compares without recursion."""
+    stack = [(a, b)]
+    while stack:
+        x, y = stack.pop()
+        if isinstance(x, dict) and isinstance(y, dict):
+            keys = x.keys() - skip
+            if keys != y.keys() - skip:
+                return False
+            stack.extend((x[k], y[k]) for k in keys)
+        elif isinstance(x, list) and isinstance(y, list):
+            if len(x) != len(y):
+                return False
+            stack.extend(zip(x, y))
+        elif isinstance(x, (dict, list)) or isinstance(y, (dict, list)) or not same_leaf(x, y):
+            return False
+    return True
 
-    d = strip(doc)
-    d.get("asset", {}).pop("generator", None)
-    d.get("buffer", {}).pop("byte_length", None)
+
+def _same_json_text(x, y) -> bool:
+    """Leaves equal as JSON text: 1 and 1.0, or 1 and true, differ."""
+    return json.dumps(x) == json.dumps(y)
+
+
+def _structure(doc: dict) -> dict:
+    """rig.json's top level with what an edit may change there removed: the generator
+    string and the buffer's length (texture paths and offsets are skipped by the
+    comparison, :data:`_EDITABLE_KEYS`)."""
+    d = dict(doc)
+    for key, drop in (("asset", "generator"), ("buffer", "byte_length")):
+        if isinstance(d.get(key), dict):
+            d[key] = {k: v for k, v in d[key].items() if k != drop}
     return d
+
+
+def _structure_changes(a: dict, b: dict) -> list[str]:
+    """Top-level keys of two rig.json documents that differ in more than an edit may change."""
+    sa, sb = _structure(a), _structure(b)
+    return sorted(k for k in (sa.keys() | sb.keys()) - _EDITABLE_KEYS
+                  if k not in sa or k not in sb or not same_tree(sa[k], sb[k], skip=_EDITABLE_KEYS))
+
+
+def regular_file(root: Path, rel: str, what: str) -> Path:
+    """``root/rel`` when every component below ``root`` is a real folder and the last a
+    regular file: no symbolic link anywhere, so nothing outside the bundle is read through
+    it. Raises BundleError otherwise (``what`` names the field)."""
+    cur = root
+    parts = PurePosixPath(rel).parts
+    for i, name in enumerate(parts):
+        cur = cur / name
+        try:
+            mode = os.lstat(cur).st_mode
+        except OSError:
+            raise BundleError(cur, f"{what}: {rel!r} is missing") from None
+        if stat.S_ISLNK(mode):
+            raise BundleError(cur, f"{what}: {rel!r} goes through a symbolic link; edit copies only "
+                                   f"regular files inside the bundle")
+        if not (stat.S_ISREG(mode) if i == len(parts) - 1 else stat.S_ISDIR(mode)):
+            raise BundleError(cur, f"{what}: {rel!r} is not a regular file")
+    return cur
+
+
+def plain_files(root: Path) -> list[str]:
+    """Bundle-relative paths (sorted, POSIX) of the regular files under ``root``, found
+    without following symbolic links: a link, and anything under a linked folder, is not
+    part of the bundle's own files (nor are FIFOs and devices)."""
+    out = []
+    for top, dirs, files in os.walk(root, followlinks=False):
+        dirs.sort()
+        for name in files:
+            f = Path(top) / name
+            if stat.S_ISREG(os.lstat(f).st_mode):
+                out.append(f.relative_to(root).as_posix())
+    return sorted(out)
 
 
 def _other_files(root: Path, textures: list[str]) -> dict[str, bytes]:
     skip = set(textures) | {RIG_JSON, BUFFER_NAME}
-    return {
-        p.relative_to(root).as_posix(): p.read_bytes()
-        for p in sorted(root.rglob("*")) if p.is_file() and p.relative_to(root).as_posix() not in skip
-    }
+    return {rel: (root / rel).read_bytes() for rel in plain_files(root) if rel not in skip}
 
 
 def compare_rigs(a: Rig, b: Rig, problems: list[str], report: VerifyReport) -> None:
     """Append to ``problems`` every difference outside the textures' RGB; count what was compared."""
     if (a.canvas.width, a.canvas.height) != (b.canvas.width, b.canvas.height):
         problems.append(f"canvas: {a.canvas.width}x{a.canvas.height} became {b.canvas.width}x{b.canvas.height}")
-    if json.dumps(a.meta, sort_keys=True) != json.dumps(b.meta, sort_keys=True):
+    if not same_tree(a.meta, b.meta, _same_json_text):
         problems.append("meta: changed")
     if len(a.parameters) != len(b.parameters):
         problems.append(f"parameters: {len(a.parameters)} became {len(b.parameters)}")
@@ -164,10 +228,9 @@ def verify_edit(source: Path | str, edited: Path | str, edited_layers: set[str] 
         if stray:
             problems.append(f"textures of layers outside the edit changed: {stray}")
 
-    sa = _structure(json.loads((source / RIG_JSON).read_text(encoding="utf-8")))
-    sb = _structure(json.loads((edited / RIG_JSON).read_text(encoding="utf-8")))
-    if sa != sb:
-        keys = sorted(k for k in set(sa) | set(sb) if sa.get(k) != sb.get(k))
+    keys = _structure_changes(json.loads((source / RIG_JSON).read_text(encoding="utf-8")),
+                              json.loads((edited / RIG_JSON).read_text(encoding="utf-8")))
+    if keys:
         problems.append(f"{RIG_JSON}: fields other than texture paths changed ({', '.join(keys)})")
 
     oa, ob = _other_files(source, pa), _other_files(edited, pb)

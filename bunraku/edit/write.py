@@ -10,9 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
-from bunraku.edit.verify import VerifyReport, verify_edit
+from bunraku.edit.verify import VerifyReport, plain_files, regular_file, verify_edit
 from bunraku.rig import Rig
-from bunraku.rig.bundle import BUFFER_NAME, RIG_JSON, encode_png, rig_to_files, texture_paths, write_tree_atomic
+from bunraku.rig.bundle import (BUFFER_NAME, RIG_JSON, BundleError, encode_png, rig_to_files, texture_paths,
+                                write_tree_atomic)
+
+# The files an edit carries over are held in memory until written: past this many bytes
+# (a real bundle's textures are tens of MB; sparse files cost nothing on disk) it refuses.
+MAX_CARRIED_BYTES = 512 * 1024 * 1024
 
 
 def edited_texture_path(index: int, png: bytes) -> str:
@@ -24,9 +29,15 @@ def edited_texture_path(index: int, png: bytes) -> str:
 def edited_files(source: Path | str, rig: Rig, textures: dict[int, np.ndarray]) -> dict[str, bytes]:
     """{bundle-relative path: bytes} of ``rig`` (loaded from bundle ``source``) with the
     layers in ``textures`` (index -> new RGBA) re-textured. Untouched layers keep their
-    source PNG files byte for byte; other files of the source bundle are carried over."""
+    source PNG files byte for byte; the other regular files of the source bundle are
+    carried over. Nothing is read through a symbolic link: a texture rig.json names that
+    is (or lies under) a link raises BundleError, and other links are left behind. More
+    than ``MAX_CARRIED_BYTES`` to carry raises BundleError."""
     source = Path(source)
     old_paths = texture_paths(source)
+    # Every named texture is checked, edited or not: one behind a link refuses the edit
+    # even when its layer is re-textured (the source bundle is not what it claims to be).
+    named = {p: regular_file(source, p, f"layers[{i}].texture") for i, p in enumerate(old_paths)}
     layers = list(rig.layers)
     paths = list(old_paths)
     pngs: dict[str, bytes] = {}
@@ -37,13 +48,17 @@ def edited_files(source: Path | str, rig: Rig, textures: dict[int, np.ndarray]) 
         pngs[paths[i]] = png
     new_rig = Rig(rig.canvas, layers, rig.parameters, rig.tracks, rig.meta)
     files = rig_to_files(new_rig, texture_paths=paths)
-    for i, p in enumerate(paths):
-        files[p] = pngs[p] if p in pngs else (source / p).read_bytes()
     referenced = set(paths) | {RIG_JSON, BUFFER_NAME}
-    for f in sorted(source.rglob("*")):
-        rel = f.relative_to(source).as_posix()
-        if f.is_file() and rel not in referenced and rel not in old_paths:
-            files[rel] = f.read_bytes()
+    others = [rel for rel in plain_files(source) if rel not in referenced and rel not in old_paths]
+    carried = {p: named[p] for p in paths if p not in pngs} | {rel: source / rel for rel in others}
+    size = sum(f.stat().st_size for f in carried.values())
+    if size > MAX_CARRIED_BYTES:
+        raise BundleError(source, f"{size:,} bytes of files to carry over, above the limit of "
+                                  f"{MAX_CARRIED_BYTES:,}; move what rig.json does not name out of the bundle")
+    for p in paths:
+        files[p] = pngs[p] if p in pngs else carried[p].read_bytes()
+    for rel in others:
+        files[rel] = carried[rel].read_bytes()
     return files
 
 

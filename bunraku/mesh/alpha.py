@@ -25,6 +25,11 @@ BOUNDARY_SHARE = 0.55
 # Interior lattice jitter, as a fraction of the lattice step: a quarter step keeps any two
 # interior samples at least half a step apart, so the jitter never makes sliver pairs.
 JITTER = 0.25
+# Vertex budgets a mesh may ask for. Above MAX_BUDGET the interior lattice and Delaunay
+# cost grow without use (a Live2D artist mesh has a few hundred vertices a layer; the
+# paper's target is 110), and a budget of 10^8 alone needs gigabytes.
+MIN_BUDGET = 3
+MAX_BUDGET = 4096
 
 
 class EmptyLayerWarning(UserWarning):
@@ -128,7 +133,7 @@ def mesh_from_alpha(alpha: np.ndarray, budget: int = 110, seed: int = 0, thresho
                     hull_guard: bool = True) -> MeshResult:
     """Content-conforming mesh of one layer from its alpha (h, w) uint8.
 
-    budget: target vertex count; the result has at most this many (fewer when the
+    budget: target vertex count, MIN_BUDGET to MAX_BUDGET; the result has at most this many (fewer when the
         interior lattice finds fewer content texels), unless the boundary alone needs more
         (many islands, with ``hull_guard``).
     threshold: content is alpha > threshold (out of 255).
@@ -145,8 +150,8 @@ def mesh_from_alpha(alpha: np.ndarray, budget: int = 110, seed: int = 0, thresho
     give byte-identical arrays.
     """
     alpha = np.asarray(alpha)
-    if budget < 3:
-        raise ValueError(f"budget must be at least 3 vertices, got {budget}")
+    if not MIN_BUDGET <= budget <= MAX_BUDGET:
+        raise ValueError(f"budget must be {MIN_BUDGET} to {MAX_BUDGET} vertices, got {budget}")
     h, w = alpha.shape[:2]
     sil = silhouette(alpha, threshold, dilate_px)
     if sil is None:

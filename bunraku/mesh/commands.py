@@ -10,11 +10,12 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, UnidentifiedImageError
+from PIL import Image
 
 from bunraku.cliutil import check_output
 from bunraku.errors import UserError
-from bunraku.mesh.alpha import EmptyLayerWarning, mesh_from_alpha
+from bunraku.images import read_rgba
+from bunraku.mesh.alpha import MAX_BUDGET, MIN_BUDGET, EmptyLayerWarning, mesh_from_alpha
 from bunraku.mesh.coverage import mesh_stats
 from bunraku.mesh.overlay import overlay
 
@@ -31,21 +32,20 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true",
                    help="print vertices (texture pixels, x right, y down), triangles and figures")
     p.add_argument("--budget", type=int, default=110, metavar="N",
-                   help="target vertex count (default 110, the paper's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the interior jitter (default 0)")
+                   help=f"target vertex count, {MIN_BUDGET} to {MAX_BUDGET} (default 110, the paper's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the interior jitter, >= 0 (default 0)")
     p.add_argument("--force", action="store_true", help="replace an existing overlay file")
     p.set_defaults(func=run)
 
 
-def read_rgba(path: str | Path) -> np.ndarray:
-    """An image file -> (h, w, 4) uint8 straight-alpha RGBA (opaque if it has no alpha)."""
-    try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGBA"))
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such file") from None
-    except (UnidentifiedImageError, OSError) as e:
-        raise UserError(f"{path}: not a readable image ({e})") from None
+def check_args(budget: int, seed: int) -> None:
+    """Raise ``UserError`` for a vertex budget outside [MIN_BUDGET, MAX_BUDGET] (above it
+    the interior lattice alone costs gigabytes) or a negative seed (NumPy refuses it)."""
+    if not MIN_BUDGET <= budget <= MAX_BUDGET:
+        raise UserError(f"--budget {budget}: must be {MIN_BUDGET} to {MAX_BUDGET} vertices "
+                        f"(a layer mesh needs a few hundred at most)")
+    if seed < 0:
+        raise UserError(f"--seed {seed}: must be >= 0")
 
 
 def write_png(img: np.ndarray, path: Path) -> None:
@@ -59,8 +59,7 @@ def write_png(img: np.ndarray, path: Path) -> None:
 
 
 def run(args) -> int:
-    if args.budget < 3:
-        raise UserError(f"--budget {args.budget}: needs at least 3 vertices")
+    check_args(args.budget, args.seed)
     out = None
     if args.output:
         out = check_output(args.output, args.force)
@@ -68,7 +67,9 @@ def run(args) -> int:
             raise UserError(f"{out}: the overlay is written as PNG; name it .png")
         if not out.parent.is_dir():
             raise UserError(f"{out}: folder {out.parent} does not exist")
-    rgba = read_rgba(args.layer)
+    # One pixel limit for every reader, checked on the header; a 1-pixel-wide layer is
+    # still a layer (it meshes to its texel squares).
+    rgba = read_rgba(args.layer, min_side=1)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", EmptyLayerWarning)
         m = mesh_from_alpha(rgba[:, :, 3], budget=args.budget, seed=args.seed)

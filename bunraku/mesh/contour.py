@@ -59,7 +59,8 @@ class Silhouette:
 def content_mask(alpha: np.ndarray, threshold: int) -> np.ndarray:
     """alpha (h, w) uint8 -> (h, w) uint8 mask, 255 where alpha > threshold."""
     alpha = np.ascontiguousarray(alpha, np.uint8)
-    return cv2.compare(alpha, int(threshold), cv2.CMP_GT)
+    # NumPy, not cv2.compare: OpenCV reads a 1x1 array as a scalar and refuses it.
+    return np.where(alpha > threshold, np.uint8(255), np.uint8(0))
 
 
 def silhouette(alpha: np.ndarray, threshold: int, dilate_px: int) -> Silhouette | None:
