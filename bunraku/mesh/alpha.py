@@ -133,9 +133,9 @@ def mesh_from_alpha(alpha: np.ndarray, budget: int = 110, seed: int = 0, thresho
                     hull_guard: bool = True) -> MeshResult:
     """Content-conforming mesh of one layer from its alpha (h, w) uint8.
 
-    budget: target vertex count, MIN_BUDGET to MAX_BUDGET; the result has at most this many (fewer when the
-        interior lattice finds fewer content texels), unless the boundary alone needs more
-        (many islands, with ``hull_guard``).
+    budget: target vertex count, MIN_BUDGET to MAX_BUDGET; the result has at most this
+        many (fewer when the interior lattice finds fewer content texels), unless the
+        boundary alone needs more (many islands, with ``hull_guard``).
     threshold: content is alpha > threshold (out of 255).
     dilate_px: dilation of the content before contour extraction, texture pixels.
     drop_faces: drop faces whose centroid is off the dilated mask (the paper's ablation;

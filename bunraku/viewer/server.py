@@ -388,7 +388,6 @@ class _Handler(BaseHTTPRequestHandler):
     def _copy(self, f, size: int) -> None:
         """Send ``size`` bytes of ``f`` in chunks, each with its own send timeout; a file
         that shrank meanwhile ends the connection (the client sees a short body)."""
-        self.connection.settimeout(self.server.request_timeout)
         left = size
         while left > 0:
             chunk = f.read(min(CHUNK, left))
@@ -404,7 +403,6 @@ class _Handler(BaseHTTPRequestHandler):
     def _send(self, status: HTTPStatus, data: bytes, ctype: str, body: bool) -> None:
         self._head(status, len(data), ctype)
         if body:
-            self.connection.settimeout(self.server.request_timeout)
             self.wfile.write(data)
 
     def _head(self, status: HTTPStatus, length: int, ctype: str) -> None:
@@ -416,6 +414,7 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Referrer-Policy", "no-referrer")
         if ctype.startswith("text/html"):
             self.send_header("Content-Security-Policy", _CSP)
+        # Sends wait at most this long for each write (the reader set a shorter deadline).
         self.connection.settimeout(self.server.request_timeout)
         self.end_headers()
 
