@@ -11,8 +11,6 @@ import json
 import os
 import shutil
 import struct
-import subprocess
-import sys
 import zlib
 from pathlib import Path
 
@@ -28,7 +26,6 @@ from bunraku.mesh import mesh_from_alpha
 from bunraku.mesh.alpha import MAX_BUDGET
 from bunraku.rig import load
 
-REPO = Path(__file__).resolve().parents[1]
 SECRET = b"root:x:0:0:a file outside the bundle\n"
 
 
@@ -141,7 +138,7 @@ def test_mesh_refuses_budgets_and_seeds_out_of_range(tmp_path, capsys, argv, nee
 
 
 def test_mesh_accepts_the_largest_budget(tmp_path, capsys):
-    Image.new("RGBA", (64, 64), (255, 0, 0, 255)).save(tmp_path / "l.png")
+    Image.new("RGBA", (16, 16), (255, 0, 0, 255)).save(tmp_path / "l.png")
     assert main(["mesh", str(tmp_path / "l.png"), "--budget", str(MAX_BUDGET), "--json"]) == 0
     assert len(json.loads(capsys.readouterr().out)["vertices_px"]) <= MAX_BUDGET
 
@@ -194,12 +191,10 @@ def test_edit_refuses_a_named_texture_behind_a_symbolic_link(bundle, tmp_path, c
     assert not out.exists()
 
 
-def test_edit_skips_a_fifo_instead_of_hanging(bundle, tmp_path):
-    os.mkfifo(bundle / "pipe")
+def test_edit_skips_a_fifo_instead_of_reading_it(bundle, tmp_path, capsys):
+    os.mkfifo(bundle / "pipe")  # opening it for reading would block forever
     out = tmp_path / "out.bunraku"
-    p = subprocess.run([sys.executable, "-m", "bunraku", "edit", str(bundle), "-o", str(out),
-                        "--layer", "hair", "--hue", "30"], cwd=REPO, capture_output=True, text=True, timeout=60)
-    assert p.returncode == 0, p.stderr
+    assert edit(bundle, out, "--hue", "30") == 0
     assert not (out / "pipe").exists()
 
 

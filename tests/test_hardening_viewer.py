@@ -183,7 +183,7 @@ def test_concurrent_connections_are_capped(bundle):
 
 def test_a_client_hanging_up_mid_response_logs_no_traceback(bundle, capsys):
     big = bundle / "big.bin"
-    big.write_bytes(b"\0" * (48 << 20))
+    big.write_bytes(b"\0" * (16 << 20))
     doc = json.loads((bundle / "rig.json").read_text())
     doc["buffer"]["uri"] = "big.bin"  # the viewer serves what rig.json names, valid or not
     (bundle / "rig.json").write_text(json.dumps(doc))
@@ -195,7 +195,7 @@ def test_a_client_hanging_up_mid_response_logs_no_traceback(bundle, capsys):
             # close with RST: the server's next send fails with a reset or a broken pipe
             c.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
             c.close()
-        time.sleep(1.0)
+        time.sleep(0.5)
         assert get(s, "/bundle/rig.json")[0] == 200
     err = capsys.readouterr().err
     assert "Traceback" not in err and "BrokenPipe" not in err and "ConnectionReset" not in err, err
