@@ -17,7 +17,7 @@ from bunraku.edit.write import edited_files
 from bunraku.errors import UserError
 from bunraku.example import example_bundle_path
 from bunraku.rig import load
-from bunraku.fsio import write_tree as write_tree_atomic
+from bunraku.fsio import write_tree
 from bunraku.rig.bundle import encode_png, rig_to_files, texture_paths
 
 
@@ -234,7 +234,7 @@ def _edited(src, rig, layer_id="torso"):
 
 def test_verify_passes_a_clean_edit(src, rig, tmp_path):
     i, files = _edited(src, rig)
-    rep = verify_edit(src, write_tree_atomic(files, tmp_path / "ok.bunraku"), {"torso"})
+    rep = verify_edit(src, write_tree(files, tmp_path / "ok.bunraku"), {"torso"})
     assert rep.changed == ["torso"] and rep.frames == sum(t.keys.size for t in rig.tracks)
 
 
@@ -247,7 +247,7 @@ def test_verify_catches_changed_alpha(src, rig, tmp_path):
     files[path] = encode_png(tex)
     doc = files["rig.json"].decode()
     files["rig.json"] = doc.replace(texture_paths_from(doc)[i], path).encode()
-    bad = write_tree_atomic(files, tmp_path / "alpha.bunraku")
+    bad = write_tree(files, tmp_path / "alpha.bunraku")
     with pytest.raises(EditVerificationError, match=r"alpha differs in 1 pixels"):
         verify_edit(src, bad, {"torso"})
 
@@ -267,7 +267,7 @@ def test_verify_catches_moved_vertex_and_displacement_frame(src, rig, tmp_path):
     files = rig_to_files(moved, texture_paths=texture_paths(src))
     for p in texture_paths(src):
         files[p] = (src / p).read_bytes()
-    bad = write_tree_atomic(files, tmp_path / "moved.bunraku")
+    bad = write_tree(files, tmp_path / "moved.bunraku")
     with pytest.raises(EditVerificationError) as e:
         verify_edit(src, bad, {"torso"})
     assert "2 differences" in str(e.value)
@@ -281,7 +281,7 @@ def test_verify_catches_untouched_texture_and_parameter_change(src, rig, tmp_pat
     files[texture_paths(src)[j]] = encode_png(ops.finish(rig.layers[j].texture, ops.hsv_shift(
         rig.layers[j].texture[..., :3], hue=30)))
     files["rig.json"] = files["rig.json"].replace(b'"name": "', b'"name": "x', 1)
-    bad = write_tree_atomic(files, tmp_path / "stray.bunraku")
+    bad = write_tree(files, tmp_path / "stray.bunraku")
     with pytest.raises(EditVerificationError) as e:
         verify_edit(src, bad, {"torso"})
     probs = e.value.problems
@@ -292,15 +292,15 @@ def test_verify_catches_untouched_texture_and_parameter_change(src, rig, tmp_pat
     assert any(p.startswith("rig.json: fields other than texture paths changed (parameters)") for p in probs)
 
 
-def test_verify_catches_extra_file_change(src, rig, tmp_path):
+def test_only_what_rig_json_names_is_carried_and_verify_catches_strays(src, rig, tmp_path):
     copy = tmp_path / "src.bunraku"
     shutil.copytree(src, copy)
     (copy / "NOTES.txt").write_text("artist notes")
     i, files = _edited(copy, rig)
-    assert files["NOTES.txt"] == b"artist notes"  # carried over
-    files["NOTES.txt"] = b"changed"
-    bad = write_tree_atomic(files, tmp_path / "notes.bunraku")
-    with pytest.raises(EditVerificationError, match="other files differ"):
+    assert "NOTES.txt" not in files  # not part of the rig
+    files["NOTES.txt"] = b"a stray file"
+    bad = write_tree(files, tmp_path / "notes.bunraku")
+    with pytest.raises(EditVerificationError, match="files rig.json does not name"):
         verify_edit(copy, bad, {"torso"})
 
 

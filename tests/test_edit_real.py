@@ -10,7 +10,7 @@ from PIL import Image
 from bunraku.cli import main
 from bunraku.edit import EditVerificationError, verify_edit
 from bunraku.rig import load, save
-from bunraku.fsio import write_tree as write_tree_atomic
+from bunraku.fsio import write_tree
 from bunraku.rig.bundle import rig_to_files, texture_paths
 
 MODEL = "Hiyori/Hiyori.model3.json"
@@ -75,6 +75,6 @@ def test_corrupted_frame_in_real_rig_is_caught(hiyori, tmp_path):
     files = rig_to_files(rig, texture_paths=texture_paths(hiyori))
     for p in texture_paths(hiyori):
         files[p] = (hiyori / p).read_bytes()
-    bad = write_tree_atomic(files, tmp_path / "bad.bunraku")
+    bad = write_tree(files, tmp_path / "bad.bunraku")
     with pytest.raises(EditVerificationError, match=rf"displacement frames \[{rig.tracks[k].keys.size - 1}\]"):
         verify_edit(hiyori, bad, set())

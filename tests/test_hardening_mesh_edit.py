@@ -168,13 +168,13 @@ def test_edit_does_not_carry_files_through_symbolic_links(bundle, tmp_path, caps
     (outside / "passwd").write_bytes(SECRET)
     (bundle / "textures" / "README").symlink_to(tmp_path / "secret.txt")
     (bundle / "linked").symlink_to(outside, target_is_directory=True)
-    (bundle / "NOTES.txt").write_bytes(b"artist notes")  # a bundle's own file still travels
+    (bundle / "NOTES.txt").write_bytes(b"artist notes")  # not named by rig.json: left behind too
     out = tmp_path / "out.bunraku"
     assert edit(bundle, out, "--hue", "30") == 0
     assert "verified" in capsys.readouterr().out
     assert SECRET not in all_bytes(out)
     assert not (out / "textures" / "README").exists() and not (out / "linked").exists()
-    assert (out / "NOTES.txt").read_bytes() == b"artist notes"
+    assert not (out / "NOTES.txt").exists()
     load(out)
 
 
@@ -254,10 +254,9 @@ def test_edit_replace_refuses_an_image_over_the_pixel_limit(bundle, tmp_path, ca
     assert not out.exists()
 
 
-def test_edit_refuses_more_bytes_to_carry_than_it_holds_in_memory(bundle, tmp_path, capsys):
+def test_edit_never_reads_a_file_rig_json_does_not_name(bundle, tmp_path, capsys):
     with open(bundle / "huge.bin", "wb") as f:
         f.truncate(MAX_CARRIED_BYTES + 1)  # sparse: nothing on disk
     out = tmp_path / "out.bunraku"
-    assert edit(bundle, out, "--hue", "30") == 2
-    one_line_error(capsys, "bytes of files to carry over")
-    assert not out.exists()
+    assert edit(bundle, out, "--hue", "30") == 0
+    assert not (out / "huge.bin").exists()

@@ -141,9 +141,9 @@ def plain_files(root: Path) -> list[str]:
     return sorted(out)
 
 
-def _other_files(root: Path, textures: list[str]) -> dict[str, bytes]:
+def _other_files(root: Path, textures: list[str]) -> list[str]:
     skip = set(textures) | {RIG_JSON, BUFFER_NAME}
-    return {rel: (root / rel).read_bytes() for rel in plain_files(root) if rel not in skip}
+    return [rel for rel in plain_files(root) if rel not in skip]
 
 
 def compare_rigs(a: Rig, b: Rig, problems: list[str], report: VerifyReport) -> None:
@@ -233,10 +233,9 @@ def verify_edit(source: Path | str, edited: Path | str, edited_layers: set[str] 
     if keys:
         problems.append(f"{RIG_JSON}: fields other than texture paths changed ({', '.join(keys)})")
 
-    oa, ob = _other_files(source, pa), _other_files(edited, pb)
-    if oa != ob:
-        diff = sorted(k for k in set(oa) | set(ob) if oa.get(k) != ob.get(k))
-        problems.append(f"other files differ: {diff[:5]}")
+    stray = sorted(_other_files(edited, pb))
+    if stray:
+        problems.append(f"files rig.json does not name: {stray[:5]}")
 
     if problems:
         shown = "; ".join(problems[:3]) + (f"; and {len(problems) - 3} more" if len(problems) > 3 else "")

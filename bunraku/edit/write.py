@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bunraku.edit.verify import VerifyReport, plain_files, regular_file, verify_edit
+from bunraku.edit.verify import VerifyReport, regular_file, verify_edit
 from bunraku.rig import Rig
 from bunraku.fsio import write_tree
 from bunraku.rig.bundle import BUFFER_NAME, RIG_JSON, BundleError, encode_png, rig_to_files, texture_paths
@@ -29,10 +29,10 @@ def edited_texture_path(index: int, png: bytes) -> str:
 def edited_files(source: Path | str, rig: Rig, textures: dict[int, np.ndarray]) -> dict[str, bytes]:
     """{bundle-relative path: bytes} of ``rig`` (loaded from bundle ``source``) with the
     layers in ``textures`` (index -> new RGBA) re-textured. Untouched layers keep their
-    source PNG files byte for byte; the other regular files of the source bundle are
-    carried over. Nothing is read through a symbolic link: a texture rig.json names that
-    is (or lies under) a link raises BundleError, and other links are left behind. More
-    than ``MAX_CARRIED_BYTES`` to carry raises BundleError."""
+    source PNG files byte for byte; files rig.json does not name are left behind. Nothing
+    is read through a symbolic link: a texture rig.json names that is (or lies under) a
+    link raises BundleError. More than ``MAX_CARRIED_BYTES`` of textures to carry raises
+    BundleError."""
     source = Path(source)
     old_paths = texture_paths(source)
     # Every named texture is checked, edited or not: one behind a link refuses the edit
@@ -48,17 +48,14 @@ def edited_files(source: Path | str, rig: Rig, textures: dict[int, np.ndarray]) 
         pngs[paths[i]] = png
     new_rig = Rig(rig.canvas, layers, rig.parameters, rig.tracks, rig.meta)
     files = rig_to_files(new_rig, texture_paths=paths)
-    referenced = set(paths) | {RIG_JSON, BUFFER_NAME}
-    others = [rel for rel in plain_files(source) if rel not in referenced and rel not in old_paths]
-    carried = {p: named[p] for p in paths if p not in pngs} | {rel: source / rel for rel in others}
+    # Only what rig.json names is carried over: a file of the user's in the source folder
+    # is not part of the rig (and may be a link to anywhere).
+    carried = {p: named[p] for p in paths if p not in pngs}
     size = sum(f.stat().st_size for f in carried.values())
     if size > MAX_CARRIED_BYTES:
-        raise BundleError(source, f"{size:,} bytes of files to carry over, above the limit of "
-                                  f"{MAX_CARRIED_BYTES:,}; move what rig.json does not name out of the bundle")
+        raise BundleError(source, f"{size:,} bytes of textures to carry over, above the limit of {MAX_CARRIED_BYTES:,}")
     for p in paths:
         files[p] = pngs[p] if p in pngs else carried[p].read_bytes()
-    for rel in others:
-        files[rel] = carried[rel].read_bytes()
     return files
 
 
