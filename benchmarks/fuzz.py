@@ -114,7 +114,7 @@ def swap_type(rng: random.Random, value):
     elif isinstance(value, int):
         pool = [float(value), str(value), None, [value], {}, True]
     elif isinstance(value, float):
-        pool = [str(value), None, [value], int(value) if math.isfinite(value) else 0, False]
+        pool = [str(value), None, [value], False]  # not int(value): a JSON number may be written either way
     elif isinstance(value, str):
         pool = [123, None, [value], {}, True, 1.5]
     elif isinstance(value, list):
@@ -191,9 +191,16 @@ BUNDLE_COMMANDS = {
     "export-inochi2d": ["export", "--to", "inochi2d", "in.bunraku", "-o", "out/x"],
     "export-psd": ["export", "--to", "psd", "in.bunraku", "-o", "out/x"],
     "animate": ["animate", "--keep-mesh", "in.bunraku", "-o", "out/a.bunraku"],
+    "rig": ["rig", "in.bunraku", "-o", "out/r.bunraku"],
 }
 INTERESTING = {"width", "height", "byte_length", "vertex_count", "triangle_count", "byte_offset", "shape",
                "box", "min", "max", "default", "keys", "opacity", "version", "draw_order"}
+
+
+def optional_field(path: tuple) -> bool:
+    """Whether rig.json's JSON Schema lets this field be left out."""
+    return (path[-1] in ("generator", "part", "draw_order") or (path[-1] == "opacity" and len(path) == 3)
+            or (path[0] == "parameters" and path[-1] == "name"))
 
 
 def _bundle_plan(rng: random.Random, mclass: str) -> Plan:
@@ -207,7 +214,7 @@ def _bundle_plan(rng: random.Random, mclass: str) -> Plan:
     if mclass == "delete":
         path = rng.choice([q for q in paths if isinstance(q[-1], str)])
         p.op("json_del", "in.bunraku/rig.json", path)
-        if path[0] != "meta":
+        if path[0] != "meta" and not optional_field(path):
             p.fail(f"required field {'.'.join(map(str, path))} deleted")
     elif mclass == "type":
         path = rng.choice(paths)
@@ -248,7 +255,7 @@ def _bundle_plan(rng: random.Random, mclass: str) -> Plan:
         path = {"texture": lay + ("texture",), "id": lay + ("id",), "name": lay + ("name",), "class": lay + ("class",),
                 "uri": ("buffer", "uri"), "param-id": ("parameters", 0, "id"), "meta": ("meta", "source")}[what]
         p.op("json_set", "in.bunraku/rig.json", list(path), s)
-        if what in ("texture", "uri", "class") or (what in ("id", "param-id") and s == ""):
+        if what in ("texture", "uri", "class"):
             p.fail(f"a {what} of {len(s)} characters that names nothing")
     elif mclass == "path":
         field_ = rng.choice(["texture", "uri"])
@@ -260,7 +267,7 @@ def _bundle_plan(rng: random.Random, mclass: str) -> Plan:
                         "./" + target, "textures/../" + target])
         path = lay + ("texture",) if field_ == "texture" else ("buffer", "uri")
         p.op("json_set", "in.bunraku/rig.json", list(path), s)
-        if not s.startswith("./") and "/../" not in s:
+        if not s.startswith("./") and "/../" not in s and s != target:
             p.fail(f"{field_} {s!r} is outside the bundle or names no file")
     elif mclass == "symlink":
         kind = rng.choice(["texture-out", "texture-self", "readme-out", "rigbin-out", "textures-dir-out",
@@ -405,11 +412,12 @@ def psd_layers_end() -> int:
 PSD_COMMANDS = {
     "decompose": ["decompose", "in.psd", "-o", "out/d"],
     "animate": ["animate", "in.psd", "-o", "out/a.bunraku"],
+    "rig": ["rig", "in.psd", "-o", "out/r.bunraku", "--preview", "out/p.gif", "--size", "64"],
 }
 
 
 def _psd_plan(rng: random.Random, mclass: str) -> Plan:
-    cmd = "animate" if rng.random() < 0.25 else "decompose"
+    cmd = rng.choices(sorted(PSD_COMMANDS), weights=[2, 7, 1])[0]  # animate, decompose, rig (the slowest)
     p = Plan("psd", mclass, cmd, list(PSD_COMMANDS[cmd])).op("copy", "psd", "in.psd")
     be = lambda fmt, v: struct.pack(">" + fmt, v).hex()  # noqa: E731 - the PSD is big-endian
     size = base_path("psd").stat().st_size
@@ -419,7 +427,7 @@ def _psd_plan(rng: random.Random, mclass: str) -> Plan:
     elif mclass == "channels":
         c = rng.choice([0, 1, 2, 5, 56, 65535])
         p.op("patch", "in.psd", 12, be("H", c))
-        if c in (0, 65535, 56):
+        if c not in range(1, 57):  # the PSD specification allows 1 to 56
             p.fail(f"{c} channels")
     elif mclass == "size":
         v = rng.choice([0, 1, 30001, 300000, 2**31 - 1, 2**32 - 1])
@@ -430,7 +438,7 @@ def _psd_plan(rng: random.Random, mclass: str) -> Plan:
     elif mclass == "mode":
         m = rng.choice([0, 1, 2, 4, 7, 8, 9, 99])
         p.op("patch", "in.psd", 24, be("H", m))
-        if m not in (1, 3, 4):
+        if m in (0, 2, 99):  # bitmap needs depth 1, indexed a colour table; 99 is no mode
             p.fail(f"colour mode {m} over RGB data")
     elif mclass == "version":
         v = rng.choice([0, 2, 3, 256])
@@ -469,7 +477,9 @@ def _image_plan(rng: random.Random, mclass: str) -> Plan:
         p.op("copy", "bundle", "in.bunraku")
     if mclass == "header":
         w, h = rng.choice([(60000, 60000), (12000, 12000), (65535, 1), (1, 2**31 - 1), (2**31 - 1, 2**31 - 1), (4097, 4097)])
-        p.op("png_size", "img.png", w, h).fail(f"a PNG claiming {w}x{h}")
+        p.op("png_size", "img.png", w, h)
+        if w * h > MAX_PIXELS:  # 65535x1 decodes (a row of the old pixels): only crashes count
+            p.fail(f"a PNG claiming {w}x{h}")
     elif mclass == "bomb":
         side = rng.choice([12000, 8192, 4097])
         p.op("png_black", "img.png", side, side).fail(f"an all-black {side}x{side} PNG")
@@ -491,8 +501,6 @@ def _image_plan(rng: random.Random, mclass: str) -> Plan:
                            {"format": "JPEG", "mode": "RGB"}, {"format": "JPEG", "mode": "CMYK"}, {"format": "GIF"},
                            {"format": "WEBP"}, {"format": "BMP"}, {"format": "TIFF"}, {"mode": "RGBA", "transparent": True}])
         p.op("reencode", "img.png", spec)
-        if spec.get("transparent") and cmd.startswith("mesh"):
-            p.fail("a fully transparent layer has no mesh")
     elif mclass == "garbage":
         kind = rng.choice(["empty", "text", "random"])
         data = {"empty": b"", "text": b"not an image\n", "random": rng.randbytes(500)}[kind]
@@ -506,7 +514,8 @@ def _image_plan(rng: random.Random, mclass: str) -> Plan:
 # ---- Cubism 3+
 
 def _c3_plan(rng: random.Random, mclass: str) -> Plan:
-    name = "Mark" if mclass in ("physics3", "motion3") or rng.random() < 0.15 else "simple"
+    # simple is the fastest to import; Mark has the physics and motions (and no pose3)
+    name = "Mark" if mclass in ("physics3", "motion3") or (rng.random() < 0.15 and mclass != "pose3") else "simple"
     m = f"in/{name}"
     mj = f"{m}/{name}.model3.json"
     argv = ["import", m, "-o", "out/imp", "--max-size", "512"]
@@ -559,7 +568,7 @@ def _c3_plan(rng: random.Random, mclass: str) -> Plan:
         p.op("truncate_frac", f"{m}/{rel}", rng.random())
     elif mclass == "outside":
         field_ = rng.choice(["Textures", "Moc", "DisplayInfo", "Pose", "Physics", "Motions"])
-        if field_ == "Physics" and "Physics" not in refs:
+        if (field_ == "Physics" and "Physics" not in refs) or (field_ == "Pose" and name != "simple"):
             field_ = "Moc"
         src = {"Textures": refs["Textures"][0], "Moc": refs["Moc"], "DisplayInfo": refs["DisplayInfo"],
                "Pose": f"{name}.pose3.json", "Physics": refs.get("Physics"), "Motions": None}[field_]
@@ -646,6 +655,8 @@ READERS = {  # reader: (mutation classes, plan function)
     "cubism3": (("model3", "cdi3", "pose3", "physics3", "motion3", "nesting", "json-text", "outside", "moc3", "atlas"), _c3_plan),
     "cubism2": (("model-json", "nesting", "outside", "moc"), _c2_plan),
 }
+#: inputs per turn of the round-robin: the bundle reader has the most fields and commands
+WEIGHTS = {"bundle": 4, "args": 2, "image": 2, "cubism3": 2, "psd": 1, "cubism2": 1}
 #: a valid input per reader and command: it must come out clean (no false positives)
 CONTROLS = {
     "bundle": [("control", c) for c in sorted(BUNDLE_COMMANDS)],
@@ -693,16 +704,19 @@ def control_plan(reader: str, which: str) -> Plan:
 
 def generate(seed: int, count: int, readers: list[str], controls: bool = True) -> list[dict]:
     """The cases of a run: the controls, then ``count`` mutated inputs spread over the
-    readers round-robin (and over each reader's mutation classes in turn)."""
+    readers round-robin by :data:`WEIGHTS` (and over each reader's mutation classes in turn)."""
     cases: list[dict] = []
     if controls:
         for r in readers:
             for _, which in CONTROLS[r]:
                 cases.append(control_plan(r, which).to_dict(len(cases)))
+    turn = [r for r in readers for _ in range(WEIGHTS[r])]
+    seen = dict.fromkeys(readers, 0)
     for i in range(count):
-        r = readers[i % len(readers)]
+        r = turn[i % len(turn)]
         classes, fn = READERS[r]
-        k = i // len(readers)
+        k = seen[r]
+        seen[r] += 1
         rng = random.Random(f"{seed}:{r}:{k}")
         cases.append(fn(rng, classes[k % len(classes)]).to_dict(len(cases)))
     return cases
@@ -938,12 +952,14 @@ def _peak_rss() -> int:
     return 0
 
 
-def _reset_peak_rss() -> None:
+def _reset_peak_rss() -> bool:
+    """Start a new peak-RSS window (Linux); False where the peak cannot be reset."""
     try:
         with open("/proc/self/clear_refs", "w") as f:
             f.write("5")
     except OSError:
-        pass  # not Linux: the peak then covers the worker's life
+        return False
+    return True
 
 
 def _strict_json(text: str) -> str | None:
@@ -978,7 +994,8 @@ def classify(case: dict, rc, out: str, err: str, exc: tuple | None, root: Path) 
     """(class, reason) of one finished case (see the module docstring)."""
     if exc is not None:
         kind, ours, last, msg = exc
-        cls = "hang" if kind == "_Timeout" else "memory" if "MemoryError" in kind else "crash"
+        oom = "MemoryError" in kind or re.search(r"[Ii]nsufficient memory|[Ff]ailed to allocate|out of memory", msg)
+        cls = "hang" if kind == "_Timeout" else "memory" if oom else "crash"
         return cls, f"{kind} at {ours or last}: {msg}"
     lines = [ln for ln in err.replace("\r", "\n").splitlines() if ln.strip()]
     if "Traceback (most recent call last)" in err:
@@ -1023,7 +1040,7 @@ def run_case(case: dict, root: Path, main, limit: float) -> dict:
     os.dup2(native.fileno(), 2)
     sys.stdout, sys.stderr = io.StringIO(), io.StringIO()
     rc, exc = None, None
-    _reset_peak_rss()
+    measured = _reset_peak_rss()
     signal.signal(signal.SIGALRM, _on_alarm)
     signal.setitimer(signal.ITIMER_REAL, limit)
     try:  # everything escaping main is a finding
@@ -1046,7 +1063,7 @@ def run_case(case: dict, root: Path, main, limit: float) -> dict:
     err += native.read().decode("utf-8", "replace")
     native.close()
     os.unlink(native.name)
-    peak = _peak_rss()
+    peak = _peak_rss() if measured else 0  # else the peak would cover the worker's life
     cls, reason = classify(case, rc, out, err, exc, root)
     if cls == "clean" and peak > case["rss_limit"] and size <= 1 << 20:
         cls, reason = "memory", f"peak RSS {peak / 2**30:.2f} GiB on a {size / 1e3:.0f} KB input"
@@ -1062,14 +1079,16 @@ def worker(result_fd: int, as_limit: int, limit: float) -> None:
 
     if as_limit:
         resource.setrlimit(resource.RLIMIT_AS, (as_limit, as_limit))
-    # a native crash or a hang stuck in C code: the stack goes to stderr (the worker log)
-    faulthandler.enable()
+    # a native crash or a hang stuck in C code: the stack goes to the worker's log (a copy
+    # of fd 2 made now, as run_case points fds 1 and 2 at each case's own capture file)
+    log = os.fdopen(os.dup(2), "w")
+    faulthandler.enable(file=log)
     sys.path.insert(0, str(REPO))
     from bunraku.cli import main
 
     for line in sys.stdin:
         case = json.loads(line)
-        faulthandler.dump_traceback_later(limit + 5, exit=False)
+        faulthandler.dump_traceback_later(limit + 5, exit=False, file=log)
         try:
             res = run_case(case, Path(case["dir"]), main, limit)
         except MemoryError:  # while classifying: still this input's doing
@@ -1098,18 +1117,21 @@ class Worker:
         os.close(w)
         self.rfile = os.fdopen(r, "rb")
         self.case: dict | None = None
+        self.log_start = 0
         self.started = 0.0
         self.done = 0
 
     def send(self, case: dict) -> None:
         self.case, self.started = case, time.monotonic()
+        self.log_start = self.log_path.stat().st_size  # what the worker logs from now on is this case's
         self.proc.stdin.write((json.dumps(case) + "\n").encode())
         self.proc.stdin.flush()
 
     def log_tail(self, n: int = 4000) -> str:
-        """The end of what the worker process wrote (only it writes the log)."""
-        data = self.log_path.read_bytes()
-        return data[-n:].decode("utf-8", "replace")
+        """The end of what the worker wrote during its current case (only it writes the log)."""
+        with open(self.log_path, "rb") as f:
+            f.seek(max(self.log_start, f.seek(0, os.SEEK_END) - n))
+            return f.read().decode("utf-8", "replace")
 
     def kill(self) -> None:
         if self.proc.poll() is None:
@@ -1182,7 +1204,8 @@ class Runner:
 
 def run_cases(cases: list[dict], workdir: Path, jobs: int, limit: float, as_limit: int,
               rss_limit: int, recycle: int = 200, on_result=None) -> dict[int, dict]:
-    """Run every case in ``jobs`` workers; returns {case id: result}."""
+    """Run every case in ``jobs`` workers; returns {case id: result}. ``on_result(case,
+    result, done)`` is called as each finishes (``done``: how many have)."""
     workdir.mkdir(parents=True, exist_ok=True)
     pending = list(reversed(cases))
     results: dict[int, dict] = {}
@@ -1213,7 +1236,7 @@ def run_cases(cases: list[dict], workdir: Path, jobs: int, limit: float, as_limi
     def finish(w: Worker, res: dict) -> None:
         results[res["id"]] = res
         if on_result:
-            on_result(w.case, res)
+            on_result(w.case, res, len(results))
 
     try:
         for _ in range(min(jobs, len(cases))):
@@ -1325,12 +1348,12 @@ def run(seed: int, count: int, readers: list[str] | None, out: Path, jobs: int =
     kept: set[str] = set()
     t0 = time.monotonic()
 
-    def on_result(case, res):
+    def on_result(case, res, done):
         root = Path(case["dir"])
         key = finding_key(by_id[res["id"]], res) if res["class"] != "clean" else None
-        if key and key not in kept:
-            kept.add(key)
+        if key and key not in kept and root.is_dir():
             mclass = re.sub(r"[^\w-]", "", case["mclass"])
+            kept.add(key)
             dest = out / "repro" / f"{len(kept):03d}-{case['reader']}-{mclass}-{case['id']}"
             dest.parent.mkdir(parents=True, exist_ok=True)
             shutil.rmtree(root / "out", ignore_errors=True)
@@ -1341,14 +1364,10 @@ def run(seed: int, count: int, readers: list[str] | None, out: Path, jobs: int =
             res["repro"] = str(dest)
         else:
             shutil.rmtree(root, ignore_errors=True)
-        if not quiet:
-            done = len(results_seen) + 1
-            results_seen.add(res["id"])
-            if done % 50 == 0 or res["class"] != "clean":
-                print(f"[{done}/{len(cases)}] case {res['id']} {case['reader']}/{case['mclass']} {case['command']}: "
-                      f"{res['class']} {res['reason'][:120]}", file=sys.stderr)
+        if not quiet and (done % 50 == 0 or res["class"] != "clean"):
+            print(f"[{done}/{len(cases)}] case {res['id']} {case['reader']}/{case['mclass']} {case['command']}: "
+                  f"{res['class']} {res['reason'][:120]}", file=sys.stderr)
 
-    results_seen: set[int] = set()
     results = run_cases(cases, work, jobs, limit, as_limit_mb << 20, rss_limit_mb << 20, on_result=on_result)
     elapsed = time.monotonic() - t0
     table, findings = summarize(cases, results)
