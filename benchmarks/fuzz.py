@@ -379,7 +379,8 @@ ARG_TARGETS = [  # (command, flag, argv before the value, argv after, what makes
 
 
 def _args_plan(rng: random.Random, mclass: str) -> Plan:
-    targets = [t for t in ARG_TARGETS if t[1] == mclass] or ARG_TARGETS
+    targets = [t for t in ARG_TARGETS if t[1] == mclass and (t[0] != "import" or not reader_missing("cubism3"))]
+    targets = targets or [t for t in ARG_TARGETS if t[0] != "import"]  # --max-size needs a sample model
     cmd, flag, head, prefix, rule = rng.choice(targets)
     if flag == "--background":
         value = rng.choice(["#zzzzzz", "nan,0,0", "300,300,300", "-1,0,0", "#ff", "", "none", "#000000"])
@@ -709,6 +710,8 @@ def generate(seed: int, count: int, readers: list[str], controls: bool = True) -
     if controls:
         for r in readers:
             for _, which in CONTROLS[r]:
+                if r == "args" and which == "import" and reader_missing("cubism3"):
+                    continue  # it imports a sample model
                 cases.append(control_plan(r, which).to_dict(len(cases)))
     turn = [r for r in readers for _ in range(WEIGHTS[r])]
     seen = dict.fromkeys(readers, 0)
@@ -1203,9 +1206,11 @@ class Runner:
 
 
 def run_cases(cases: list[dict], workdir: Path, jobs: int, limit: float, as_limit: int,
-              rss_limit: int, recycle: int = 200, on_result=None) -> dict[int, dict]:
+              rss_limit: int, recycle: int = 200, on_result=None, budget: float | None = None) -> dict[int, dict]:
     """Run every case in ``jobs`` workers; returns {case id: result}. ``on_result(case,
-    result, done)`` is called as each finishes (``done``: how many have)."""
+    result, done)`` is called as each finishes (``done``: how many have). Past ``budget``
+    seconds no new case starts (the ones left out have no result)."""
+    stop_at = time.monotonic() + budget if budget else math.inf
     workdir.mkdir(parents=True, exist_ok=True)
     pending = list(reversed(cases))
     results: dict[int, dict] = {}
@@ -1227,7 +1232,7 @@ def run_cases(cases: list[dict], workdir: Path, jobs: int, limit: float, as_limi
         w.kill()
 
     def feed(w: Worker) -> None:
-        if pending:
+        if pending and time.monotonic() < stop_at:
             case = pending.pop()
             w.send(dict(case, dir=str(workdir / f"case-{case['id']}"), rss_limit=rss_limit))
         else:
@@ -1319,6 +1324,16 @@ def summarize(cases: list[dict], results: dict[int, dict]) -> tuple[dict, list[d
     return table, sorted(findings.values(), key=lambda f: (BAD.index(f["class"]), -f["count"], f["key"]))
 
 
+def seconds_by_command(cases: list[dict], results: dict[int, dict]) -> dict[str, float]:
+    """Mean seconds a case of each (reader, command) took: for sizing long runs."""
+    acc: dict[str, list[float]] = {}
+    for case in cases:
+        res = results.get(case["id"])
+        if res and "seconds" in res:
+            acc.setdefault(f"{case['reader']} {case['command']}", []).append(res["seconds"])
+    return {k: round(sum(v) / len(v), 2) for k, v in sorted(acc.items())}
+
+
 def format_table(table: dict) -> str:
     lines = [f"{'reader':<9} {'mutation':<14} " + " ".join(f"{c:>6}" for c in CLASSES)]
     totals = dict.fromkeys(CLASSES, 0)
@@ -1332,8 +1347,10 @@ def format_table(table: dict) -> str:
 
 
 def run(seed: int, count: int, readers: list[str] | None, out: Path, jobs: int = 2, limit: float = 30.0,
-        as_limit_mb: int = 4096, rss_limit_mb: int = 1536, controls: bool = True, quiet: bool = False) -> dict:
-    """A whole fuzzing run: generate, execute, keep reproducers, write ``report.json``."""
+        as_limit_mb: int = 4096, rss_limit_mb: int = 1536, controls: bool = True, quiet: bool = False,
+        budget: float | None = None) -> dict:
+    """A whole fuzzing run: generate, execute, keep reproducers, write ``report.json``.
+    ``budget``: seconds after which no new case starts (``not_run`` counts those left)."""
     readers = readers or list(READERS)
     skipped = {r: why for r in readers if (why := reader_missing(r))}
     live = [r for r in readers if r not in skipped]
@@ -1368,20 +1385,22 @@ def run(seed: int, count: int, readers: list[str] | None, out: Path, jobs: int =
             print(f"[{done}/{len(cases)}] case {res['id']} {case['reader']}/{case['mclass']} {case['command']}: "
                   f"{res['class']} {res['reason'][:120]}", file=sys.stderr)
 
-    results = run_cases(cases, work, jobs, limit, as_limit_mb << 20, rss_limit_mb << 20, on_result=on_result)
+    results = run_cases(cases, work, jobs, limit, as_limit_mb << 20, rss_limit_mb << 20, on_result=on_result,
+                        budget=budget)
     elapsed = time.monotonic() - t0
     table, findings = summarize(cases, results)
     for f in findings:
         f["repro"] = results[f["case"]].get("repro", "")
     shutil.rmtree(work, ignore_errors=True)
     report = {"seed": seed, "count": count, "readers": live, "skipped_readers": skipped, "cases": len(cases),
-              "seconds": round(elapsed, 1), "inputs_per_second": round(len(cases) / elapsed, 2) if elapsed else 0,
+              "not_run": len(cases) - len(results),
+              "seconds": round(elapsed, 1), "inputs_per_second": round(len(results) / elapsed, 2) if elapsed else 0,
               "jobs": jobs, "time_limit_s": limit, "as_limit_mb": as_limit_mb, "rss_limit_mb": rss_limit_mb,
-              "table": table, "findings": findings}
+              "seconds_by_command": seconds_by_command(cases, results), "table": table, "findings": findings}
     (out / "report.json").write_text(json.dumps(report, indent=1))
     if not quiet:
         print(format_table(table))
-        print(f"\n{len(cases)} cases in {elapsed:.0f} s ({report['inputs_per_second']} inputs/s, {jobs} jobs); "
+        print(f"\n{len(results)} of {len(cases)} cases in {elapsed:.0f} s ({report['inputs_per_second']} inputs/s, {jobs} jobs); "
               f"{len(findings)} distinct findings")
         for f in findings:
             print(f"  {f['class']:<6} x{f['count']:<4} {f['key']}\n         {f['reason'][:160]}\n         {f['repro']}")
@@ -1403,14 +1422,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--as-limit-mb", type=int, default=4096, help="address-space limit of a worker (default 4096)")
     ap.add_argument("--rss-limit-mb", type=int, default=1536, help="peak RSS allowed on an input of <= 1 MB")
     ap.add_argument("--no-controls", action="store_true", help="leave out the unmutated control inputs")
+    ap.add_argument("--budget", type=float, default=None, help="seconds after which no new input starts")
     args = ap.parse_args(argv)
     readers = [r for r in args.readers.split(",") if r]
     unknown = [r for r in readers if r not in READERS]
     if unknown:
         ap.error(f"unknown reader(s) {', '.join(unknown)}; known: {', '.join(READERS)}")
     report = run(args.seed, args.count, readers, args.out, args.jobs, args.timeout, args.as_limit_mb,
-                 args.rss_limit_mb, not args.no_controls)
-    return 1 if any(f["class"] in BAD for f in report["findings"]) else 0
+                 args.rss_limit_mb, not args.no_controls, budget=args.budget)
+    return 1 if report["not_run"] or any(f["class"] in BAD for f in report["findings"]) else 0
 
 
 if __name__ == "__main__":

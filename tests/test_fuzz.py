@@ -18,8 +18,11 @@ from hypothesis import strategies as st
 
 REPO = Path(__file__).resolve().parents[1]
 SEED = 21
-#: mutated inputs of the CI sample: about 2 minutes with 2 jobs on 2 shared cores
+#: mutated inputs of the CI sample: about 2.5 minutes with 2 jobs on 2 shared cores
 COUNT = 240
+#: seconds an input may run, and after which no new input starts: a regression that
+#: makes every input hang fails the test in minutes, not hours
+LIMIT, BUDGET = 20.0, 200.0
 
 
 def _load_fuzz():
@@ -41,7 +44,7 @@ def _findings_message(findings: list[dict]) -> str:
 @pytest.fixture(scope="module")
 def sample(tmp_path_factory) -> dict:
     """The report of the fixed-seed sample (run once for the tests below)."""
-    return fuzz.run(SEED, COUNT, None, tmp_path_factory.mktemp("fuzz"), jobs=2, quiet=True)
+    return fuzz.run(SEED, COUNT, None, tmp_path_factory.mktemp("fuzz"), jobs=2, limit=LIMIT, quiet=True, budget=BUDGET)
 
 
 def test_plans_are_deterministic():
@@ -93,6 +96,7 @@ def test_controls_are_clean(sample):
 def test_no_crash_hang_or_memory_blowup(sample):
     bad = [f for f in sample["findings"] if f["class"] in ("crash", "hang", "memory")]
     assert not bad, f"{len(bad)} distinct findings (seed {SEED}):\n" + _findings_message(bad)
+    assert not sample["not_run"], f"{sample['not_run']} inputs not run within {BUDGET:.0f} s"
 
 
 def test_no_wrong_success(sample):
@@ -140,7 +144,7 @@ def rig_mutations(draw) -> dict:
 
 @pytest.fixture(scope="module")
 def runner(tmp_path_factory):
-    r = fuzz.Runner(tmp_path_factory.mktemp("fuzz-hypothesis"))
+    r = fuzz.Runner(tmp_path_factory.mktemp("fuzz-hypothesis"), limit=LIMIT)
     yield r
     r.close()
 
