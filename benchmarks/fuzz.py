@@ -60,6 +60,8 @@ MAX_PIXELS = 4096 * 4096
 CANARY = b"BUNRAKU-FUZZ-CANARY-6f1d2c"
 CLASSES = ("clean", "crash", "hang", "memory", "wrong")
 BAD = ("crash", "hang", "memory", "wrong")
+#: the time limit of a command's first input in a worker is this many times the limit
+COLD = 3
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "PYTHONHASHSEED": "0", "TQDM_DISABLE": "1", "PYTHONDONTWRITEBYTECODE": "1"}
 
@@ -1089,11 +1091,15 @@ def worker(result_fd: int, as_limit: int, limit: float) -> None:
     sys.path.insert(0, str(REPO))
     from bunraku.cli import main
 
+    seen: set[str] = set()
     for line in sys.stdin:
         case = json.loads(line)
-        faulthandler.dump_traceback_later(limit + 5, exit=False, file=log)
+        # a command's first input in a worker also imports its modules (torch, GL ...)
+        cmd_limit = limit if case["argv"][0] in seen else limit * COLD
+        seen.add(case["argv"][0])
+        faulthandler.dump_traceback_later(cmd_limit + 5, exit=False, file=log)
         try:
-            res = run_case(case, Path(case["dir"]), main, limit)
+            res = run_case(case, Path(case["dir"]), main, cmd_limit)
         except MemoryError:  # while classifying: still this input's doing
             res = {"id": case["id"], "class": "memory", "reason": "MemoryError outside main", "exc": None}
         except Exception as e:  # the fuzzer's own bug (a case it cannot build): shown as such
@@ -1184,7 +1190,7 @@ class Runner:
         self.n += 1
         w = self.worker
         w.send(dict(case, id=self.n, dir=str(self.workdir / f"case-{self.n}"), rss_limit=self.rss_limit))
-        ready, _, _ = select.select([w.rfile], [], [], self.limit * 1.5 + 30)
+        ready, _, _ = select.select([w.rfile], [], [], self.limit * COLD + 30)
         line = w.rfile.readline() if ready else b""
         if line:
             return json.loads(line)
@@ -1263,7 +1269,7 @@ def run_cases(cases: list[dict], workdir: Path, jobs: int, limit: float, as_limi
                     w = spawn()
                 feed(w)
             for w in list(workers):
-                if w.case and time.monotonic() - w.started > limit * 1.5 + 30:
+                if w.case and time.monotonic() - w.started > limit * COLD + 30:
                     w.kill()
                     finish(w, _death(w.case, w, hung=True))
                     sel.unregister(w.rfile)
@@ -1418,7 +1424,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--readers", default=",".join(READERS), help=f"comma-separated subset of {','.join(READERS)}")
     ap.add_argument("--out", required=True, type=Path, help="report folder (report.json, repro/)")
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--timeout", type=float, default=30.0, help="seconds an input may run (default 30)")
+    ap.add_argument("--timeout", type=float, default=30.0, help="seconds an input may run (default 30; three times that for a command's first input in a worker)")
     ap.add_argument("--as-limit-mb", type=int, default=4096, help="address-space limit of a worker (default 4096)")
     ap.add_argument("--rss-limit-mb", type=int, default=1536, help="peak RSS allowed on an input of <= 1 MB")
     ap.add_argument("--no-controls", action="store_true", help="leave out the unmutated control inputs")

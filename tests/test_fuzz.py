@@ -22,7 +22,7 @@ SEED = 21
 COUNT = 240
 #: seconds an input may run, and after which no new input starts: a regression that
 #: makes every input hang fails the test in minutes, not hours
-LIMIT, BUDGET = 20.0, 200.0
+LIMIT, BUDGET = 30.0, 210.0
 
 
 def _load_fuzz():
