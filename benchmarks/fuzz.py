@@ -73,6 +73,10 @@ NUMBERS = [0, -1, 1, 2, 3, 2**31, 2**32, 2**62, 2**63, 2**64, -(2**63), 10**30, 
 NUMBER_ARGS = ["nan", "NaN", "inf", "-inf", "1e309", "0", "-0", "-1", "-5", "1", "2", "0.5", "1e308",
                "100000", "100000000", "2147483648", "99999999999999999999", "1e-300", "abc", "", "0x10"]
 
+#: the values just outside each flag rule of ARG_TARGETS
+EDGE_ARGS = {"finite": ["nan", "inf", "-inf", "1e309", "NaN"], "positive": ["0", "-1", "-0", "nan", "inf"],
+             "nonnegative": ["-1", "-5", "nan", "-inf"]}
+
 
 def non_finite(v) -> bool:
     return isinstance(v, float) and not math.isfinite(v)
@@ -386,6 +390,8 @@ def _args_plan(rng: random.Random, mclass: str) -> Plan:
     cmd, flag, head, prefix, rule = rng.choice(targets)
     if flag == "--background":
         value = rng.choice(["#zzzzzz", "nan,0,0", "300,300,300", "-1,0,0", "#ff", "", "none", "#000000"])
+    elif rng.random() < 0.5:  # half the draws at the edge the flag's rule draws
+        value = rng.choice(EDGE_ARGS.get(rule, NUMBER_ARGS))
     else:
         value = rng.choice(NUMBER_ARGS)
     p = Plan("args", mclass, f"{cmd} {flag}", head + [prefix + value])
