@@ -665,7 +665,7 @@ READERS = {  # reader: (mutation classes, plan function)
     "cubism2": (("model-json", "nesting", "outside", "moc"), _c2_plan),
 }
 #: inputs per turn of the round-robin: the bundle reader has the most fields and commands
-WEIGHTS = {"bundle": 4, "args": 2, "image": 2, "cubism3": 2, "psd": 1, "cubism2": 1}
+WEIGHTS = {"bundle": 3, "args": 2, "image": 2, "cubism3": 2, "psd": 2, "cubism2": 1}
 #: a valid input per reader and command: it must come out clean (no false positives)
 CONTROLS = {
     "bundle": [("control", c) for c in sorted(BUNDLE_COMMANDS)],
