@@ -668,12 +668,12 @@ READERS = {  # reader: (mutation classes, plan function)
 WEIGHTS = {"bundle": 3, "args": 2, "image": 2, "cubism3": 2, "psd": 2, "cubism2": 1}
 #: a valid input per reader and command: it must come out clean (no false positives)
 CONTROLS = {
-    "bundle": [("control", c) for c in sorted(BUNDLE_COMMANDS)],
-    "args": [("control", "render"), ("control", "mesh"), ("control", "import")],
-    "psd": [("control", c) for c in sorted(PSD_COMMANDS)],
-    "image": [("control", c) for c in sorted(IMAGE_COMMANDS)],
-    "cubism3": [("control", "simple"), ("control", "Mark")],
-    "cubism2": [("control", "wanko")],
+    "bundle": sorted(BUNDLE_COMMANDS),
+    "args": ["render", "mesh", "import"],
+    "psd": sorted(PSD_COMMANDS),
+    "image": sorted(IMAGE_COMMANDS),
+    "cubism3": ["simple", "Mark"],
+    "cubism2": ["wanko"],
 }
 
 
@@ -717,7 +717,7 @@ def generate(seed: int, count: int, readers: list[str], controls: bool = True) -
     cases: list[dict] = []
     if controls:
         for r in readers:
-            for _, which in CONTROLS[r]:
+            for which in CONTROLS[r]:
                 if r == "args" and which == "import" and reader_missing("cubism3"):
                     continue  # it imports a sample model
                 cases.append(control_plan(r, which).to_dict(len(cases)))
