@@ -90,9 +90,28 @@ def _bleed(img: np.ndarray) -> np.ndarray:
     return out
 
 
+def require_uvs(rig: Rig) -> None:
+    """Every UV must land in its layer's texture or the transparent margin around it:
+    further out it would sample a neighbouring layer of the atlas."""
+    for l in rig.layers:
+        h, w = l.texture.shape[:2]
+        uv = l.mesh.uvs.astype(np.float64)
+        if not uv.size:
+            continue
+        px = uv * np.array([w, h])
+        if px.min() < -MARGIN or (px - np.array([w, h])).max() > MARGIN:
+            worst = uv[np.argmax(np.maximum(-px, px - np.array([w, h])).max(axis=1))]
+            raise UserError(
+                f"layer {l.id!r}: mesh UV ({worst[0]:.4g}, {worst[1]:.4g}) lies outside its "
+                f"{w}x{h} texture (UVs are 0..1, plus {MARGIN} px of margin)"
+            )
+
+
 def pack(rig: Rig, max_size: int = MAX_ATLAS, max_atlases: int = MAX_ATLASES) -> Atlas:
-    """Pack every layer's texture; raise UserError when they do not fit the budget."""
+    """Pack every layer's texture; raise UserError when they do not fit the budget or a
+    UV leaves its texture."""
     require_layers(rig)
+    require_uvs(rig)
     sizes = [(l.texture.shape[1], l.texture.shape[0]) for l in rig.layers]
     for l, (w, h) in zip(rig.layers, sizes):
         if w + 2 * MARGIN > max_size or h + 2 * MARGIN > max_size:

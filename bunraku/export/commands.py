@@ -10,6 +10,19 @@ from bunraku.cliutil import load_bundle
 from bunraku.errors import UserError
 
 FORMATS = ("cubism", "inochi2d", "psd")
+#: Most random poses --verify compares (each one is a Core update and a pose).
+MAX_VERIFY = 100_000
+
+
+def check_args(args) -> None:
+    """Refuse (UserError) option values that make no sense, before anything is read."""
+    if not 0 <= args.verify <= MAX_VERIFY:
+        raise UserError(
+            f"--verify {args.verify}: the number of random poses must be 0 to {MAX_VERIFY:,} "
+            "(0, the default, skips the check)"
+        )
+    if args.max_atlases < 1:
+        raise UserError(f"--max-atlases {args.max_atlases}: at least 1 atlas is needed")
 
 
 def _name(bundle: str, given: str | None) -> str:
@@ -20,6 +33,7 @@ def _name(bundle: str, given: str | None) -> str:
 
 
 def _export(args) -> int:
+    check_args(args)
     rig = load_bundle(args.bundle)
     name = _name(args.bundle, args.name)
     out = Path(args.output)

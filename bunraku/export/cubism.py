@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from bunraku.export import atlas as atlas_mod
-from bunraku.export.moc3 import build_moc3, moc_ids
+from bunraku.export.moc3 import build_moc3, check_rig, moc_ids
 from bunraku.export.plan import plan
 from bunraku.export.validate import validate_moc3
 from bunraku.rig.bundle import encode_png, write_tree_atomic
@@ -200,7 +200,9 @@ def _json(obj: dict) -> bytes:
 
 
 def cubism_files(rig: Rig, name: str, max_atlases: int = atlas_mod.MAX_ATLASES) -> tuple[dict[str, bytes], list[str]]:
-    """{relative path: bytes} of the model folder, and the warnings to show."""
+    """{relative path: bytes} of the model folder, and the warnings to show. A rig the
+    format cannot hold is refused (UserError) before anything is built."""
+    check_rig(rig)
     warnings = unknown_parameter_warnings(rig)
     at = atlas_mod.pack(rig, max_atlases=max_atlases)
     layer_tex = [a for a, _, _ in at.placement]

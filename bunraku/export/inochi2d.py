@@ -28,7 +28,10 @@ import numpy as np
 from PIL import Image
 
 from bunraku.errors import UserError
-from bunraku.export.checks import MAX_U16_VERTICES, require_u16_meshes
+from bunraku.export.checks import (
+    MAX_FLOAT32_PX, MAX_U16_VERTICES, canvas_size, require_boxes, require_float32_parameters,
+    require_reach, require_text, require_u16_meshes,
+)
 from bunraku.rig.bundle import encode_png
 from bunraku.rig.model import Rig
 
@@ -131,9 +134,20 @@ def puppet_json(rig: Rig, name: str) -> dict:
     }
 
 
-def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
-    """The whole .inp file."""
+def check_rig(rig: Rig) -> None:
+    """Raise UserError (one line) for anything in a valid rig that Inochi2D cannot hold:
+    it keeps positions and parameters in float32 and indexes vertices with 16 bits."""
     require_u16_meshes(rig, "Inochi2D's limit")
+    require_text(rig)
+    canvas_size(rig, "Inochi2D", MAX_FLOAT32_PX)
+    require_float32_parameters(rig, "Inochi2D")
+    require_boxes(rig, "Inochi2D", MAX_FLOAT32_PX)
+    require_reach(rig, "Inochi2D")
+
+
+def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
+    """The whole .inp file; UserError for a rig Inochi2D cannot hold (check_rig)."""
+    check_rig(rig)
     payload = json.dumps(puppet_json(rig, name), separators=(",", ":")).encode("utf-8")
     out = io.BytesIO()
     out.write(MAGIC + struct.pack(">I", len(payload)) + payload)

@@ -18,7 +18,10 @@ import numpy as np
 from moc3 import CountIdx, Moc3, MocVersion
 
 from bunraku.errors import UserError
-from bunraku.export.checks import require_u16_meshes
+from bunraku.export.checks import (
+    MAX_FLOAT32_PX, canvas_size, require_float32_parameters, require_reach, require_text,
+    require_u16_meshes,
+)
 from bunraku.export.plan import Binding, LayerPlan, cu_scale, plan
 from bunraku.rig.model import Rig
 
@@ -111,17 +114,34 @@ class _Bindings:
         return self._band_index[key]
 
 
+def check_rig(rig: Rig) -> None:
+    """Raise UserError (one line, naming the layer or parameter) for anything in a valid
+    rig that a .moc3 cannot hold, so that no user input reaches ``validate_moc3``."""
+    require_u16_meshes(rig, "the moc3 limit")
+    require_text(rig)
+    canvas_size(rig, "Cubism", MAX_FLOAT32_PX)
+    require_float32_parameters(rig, "Cubism")
+    for p in rig.parameters:
+        # ids are NUL-terminated fixed fields: a NUL would cut the id short
+        if not p.id or len(p.id.encode()) > MAX_ID_BYTES or "\0" in p.id:
+            raise UserError(f"parameter {p.id!r}: Cubism ids are 1 to {MAX_ID_BYTES} bytes, no NUL")
+    for l in rig.layers:
+        if l.mesh.vertex_count < 3 or l.mesh.triangle_count < 1:
+            raise UserError(
+                f"layer {l.id!r}: mesh has {l.mesh.vertex_count} vertices and "
+                f"{l.mesh.triangle_count} triangles; a Cubism art mesh needs 3 and 1 at least"
+            )
+    require_reach(rig, "Cubism")
+
+
 def build_moc3(rig: Rig, texture_index: list[int], atlas_uvs: list[np.ndarray],
                plans: list[LayerPlan] | None = None) -> bytes:
-    """The .moc3 bytes of ``rig``.
+    """The .moc3 bytes of ``rig``; UserError for a rig a .moc3 cannot hold (check_rig).
 
     texture_index: per layer, which atlas its texture lives in.
     atlas_uvs: per layer (N, 2) UVs into that atlas, image space (v down).
     """
-    require_u16_meshes(rig, "the moc3 limit")
-    for p in rig.parameters:
-        if not p.id or len(p.id.encode()) > MAX_ID_BYTES:
-            raise UserError(f"parameter {p.id!r}: Cubism ids are 1 to {MAX_ID_BYTES} bytes")
+    check_rig(rig)
     plans = plans if plans is not None else plan(rig)
     ids = moc_ids(rig)
     ppu, (ox, oy), _ = cu_scale(rig)

@@ -22,11 +22,13 @@ normalised [0, 1]^2 square.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from bunraku.rig.model import Rig
+from bunraku.errors import UserError
+from bunraku.rig.model import Rig, Track
 
 #: Draw-order keyform units per rig draw-order step: the Core truncates interpolated draw
 #: orders to integers, so two layers whose rig orders differ by less than 1/scale tie
@@ -38,6 +40,12 @@ MAX_DRAW_ORDER = float(2**22)
 #: A warp cell is this much larger (relative, per side) than the reach of its children,
 #: so no child ever lands on the cell's border because of float32 rounding.
 CELL_MARGIN = 0.02
+#: Most numbers the art-mesh keyform grids of one model may hold. The grid of a layer is
+#: the product of the key counts of its opacity / draw-order parameters, so a small file
+#: can ask for billions; planning and writing cost about 80 bytes a number. Measured: the
+#: largest sample model (Gantzert_Felixander, 180 layers) needs 1.74 M numbers in all,
+#: its largest mesh grid 15 keyforms.
+MAX_KEYFORM_FLOATS = 2**23
 
 
 @dataclass
@@ -172,10 +180,12 @@ def _pad(m: _Motion, param) -> _Motion:
     def grow(arr, i):
         return None if arr is None else np.insert(arr, i, arr[0 if i == 0 else -1], axis=0)
 
-    if param.min < m.keys[0]:
+    # compared in float32, as the moc3 stores them: a range end equal to a key there (0.1
+    # against float32 0.1) would otherwise become a second, equal key
+    if np.float32(param.min) < m.keys[0]:
         m = _Motion(np.insert(m.keys, 0, param.min), grow(m.offsets, 0), grow(m.opacity, 0),
                     grow(m.draw_order, 0))
-    if param.max > m.keys[-1]:
+    if np.float32(param.max) > m.keys[-1]:
         n = m.keys.size
         m = _Motion(np.append(m.keys, param.max), grow(m.offsets, n), grow(m.opacity, n),
                     grow(m.draw_order, n))
@@ -220,7 +230,7 @@ def _choose(motions: dict, n: int, order_of: dict[str, int]) -> tuple[list[str],
     chain = chains.order([p for p in motions if p not in mesh])
 
     def cost(mesh_set: list[str], chain_: list[str]) -> int:
-        g = int(np.prod([keys[p] for p in mesh_set])) if mesh_set else 1
+        g = math.prod(keys[p] for p in mesh_set)  # Python ints: no int64 overflow
         return g * n * 2 + chains.get(tuple(chain_))[1]
 
     best = cost(mesh, chain)
@@ -347,11 +357,36 @@ def plan_layer(rig: Rig, li: int, to_cu: float, order_scale: float = DRAW_ORDER_
     return LayerPlan(li, mesh, warps)
 
 
+def _padded_keys(t: Track, param) -> int:
+    """How many keys ``_pad`` gives track ``t``."""
+    return int(t.keys.size + (np.float32(param.min) < t.keys[0]) + (np.float32(param.max) > t.keys[-1]))
+
+
+def require_grid_budget(rig: Rig) -> None:
+    """Refuse (UserError) a rig whose forced art-mesh grids (the parameters with opacity
+    or draw-order tracks always bind on the mesh: the product of their key counts) would
+    hold more than MAX_KEYFORM_FLOATS numbers, before any of it is allocated."""
+    grids: dict[str, int] = {}
+    for t in rig.tracks:
+        if t.keys.size > 1 and (t.opacity is not None or t.draw_order is not None):
+            grids[t.layer] = grids.get(t.layer, 1) * _padded_keys(t, rig.parameter(t.parameter))
+    floats = {l.id: grids[l.id] * l.mesh.vertex_count * 2 for l in rig.layers if l.id in grids}
+    if sum(floats.values()) > MAX_KEYFORM_FLOATS:
+        worst = max(floats, key=floats.__getitem__)
+        raise UserError(
+            f"layer {worst!r}: its opacity / draw-order parameters need a {grids[worst]:,}-keyform "
+            f"grid ({floats[worst]:,} numbers; {sum(floats.values()):,} in all), above the "
+            f"exporter's {MAX_KEYFORM_FLOATS:,}; use fewer keys or fewer such parameters"
+        )
+
+
 def plan(rig: Rig, full_grid: bool = False) -> list[LayerPlan]:
     """Plans for every layer, in rig order. Draw orders are shifted so that the smallest
     keyform draw order is 0.5: rig orders that are whole multiples of 1/DRAW_ORDER_SCALE
     then sit half-way between the integers the Core truncates to, out of reach of
-    float32 rounding in its interpolation (measured: 48000 interpolated to 47999.99)."""
+    float32 rounding in its interpolation (measured: 48000 interpolated to 47999.99).
+    UserError when the mesh grids would exceed MAX_KEYFORM_FLOATS."""
+    require_grid_budget(rig)
     _, _, to_cu = cu_scale(rig)
     index = {l.id: i for i, l in enumerate(rig.layers)}
     spread = len(rig.layers) + max(

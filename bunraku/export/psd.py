@@ -19,13 +19,61 @@ from psd_tools import PSDImage
 from psd_tools.api.layers import Group, PixelLayer
 
 from bunraku.errors import UserError
-from bunraku.export.checks import require_layers
+from bunraku.export.checks import canvas_size, require_boxes, require_layers, require_text
+from bunraku.images import MAX_PIXELS
 from bunraku.rig.model import Rig
+
+#: PSD's largest document side (PSB, which goes further, is not what we write).
+MAX_PSD_SIDE = 30000
+#: Layer rectangles are signed 32-bit.
+MAX_PSD_COORD = 2**31 - 1
+#: psd-tools holds names in 255-character fields.
+MAX_NAME = 255
+
+
+def _name_ok(what: str, name: str) -> bool:
+    """True when ``name`` fits the legacy (Mac Roman) name field; False when it must go
+    through the Unicode name block instead; UserError when no PSD field can hold it."""
+    if len(name) > MAX_NAME:
+        raise UserError(f"{what}: name is {len(name)} characters; PSD names hold at most {MAX_NAME}")
+    try:
+        name.encode("macroman")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def check_rig(rig: Rig) -> tuple[int, int]:
+    """The canvas size, after refusing (UserError, one line) what a PSD cannot hold or
+    bunraku could not read back (``bunraku.decompose.psd.load_psd`` keeps the tool's
+    pixel limit; psd-tools composites the whole canvas when saving, ~110 B a pixel)."""
+    require_layers(rig)
+    require_text(rig)
+    w, h = canvas_size(rig, "PSD", MAX_PSD_SIDE)
+    if w * h > MAX_PIXELS:
+        raise UserError(
+            f"canvas: {w}x{h} = {w * h:,} pixels, above the limit of {MAX_PIXELS:,} that "
+            "bunraku reads PSDs back with"
+        )
+    require_boxes(rig, "PSD", MAX_PSD_COORD)
+    for l in rig.layers:
+        _name_ok(f"layer {l.id!r}", l.name or l.id)
+        for n in l.part.split("/"):
+            _name_ok(f"layer {l.id!r} part", n)
+    return w, h
+
+
+def _named(layer, name: str, legacy_ok: bool):
+    """Give a layer created under a placeholder the name its legacy field cannot hold
+    (psd-tools' setter keeps "?" there and the real name in the Unicode block)."""
+    if not legacy_ok:
+        layer.name = name
+    return layer
 
 
 def build_psd(rig: Rig) -> PSDImage:
-    require_layers(rig)
-    psd = PSDImage.new("RGBA", (rig.canvas.width, rig.canvas.height))
+    """The document; UserError for a rig a PSD cannot hold (check_rig)."""
+    psd = PSDImage.new("RGBA", check_rig(rig))
     open_groups: list[tuple[str, Group]] = []
     for l in rig.layers:
         names = [n for n in l.part.split("/") if n]
@@ -35,11 +83,14 @@ def build_psd(rig: Rig) -> PSDImage:
         del open_groups[keep:]
         for n in names[keep:]:
             parent = open_groups[-1][1] if open_groups else psd
-            open_groups.append((n, Group.new(parent, name=n)))
+            ok = _name_ok("part", n)
+            open_groups.append((n, _named(Group.new(parent, name=n if ok else "?"), n, ok)))
         x, y, _, _ = l.box
         parent = open_groups[-1][1] if open_groups else psd
-        layer = PixelLayer.frompil(Image.fromarray(l.texture), parent, name=l.name or l.id,
-                                   top=y, left=x)
+        name = l.name or l.id
+        ok = _name_ok(f"layer {l.id!r}", name)
+        layer = _named(PixelLayer.frompil(Image.fromarray(l.texture), parent,
+                                          name=name if ok else "?", top=y, left=x), name, ok)
         layer.opacity = int(round(255 * l.opacity))
     return psd
 
