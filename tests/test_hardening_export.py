@@ -263,3 +263,40 @@ def test_valid_edge_cases_still_export(rig, tmp_path, capsys):
         assert main(_export(b, fmt, tmp_path / fmt)) == 0, capsys.readouterr().err
     assert read_inp((tmp_path / "inochi2d" / "r.inp").read_bytes()).parts
     capsys.readouterr()
+
+
+def test_output_paths_the_os_refuses(tmp_path, capsys):
+    """A model name too long for a file name, an OUT_DIR under a file: one line each."""
+    bundle = str(example_bundle_path())
+    _refused(capsys, _export(bundle, "cubism", tmp_path / "o") + ["--name", "a" * 300],
+             "--name", "300 characters")
+    (tmp_path / "afile").write_bytes(b"")
+    for fmt in ("cubism", "inochi2d", "psd"):
+        _refused(capsys, _export(bundle, fmt, tmp_path / "afile" / "x"), "cannot write")
+
+
+def test_empty_texture_inochi2d(rig):
+    """A 0x0 texture passes validate (a Rig built in code); no PNG can hold it."""
+    _set_layer(rig, 3, texture=np.zeros((0, 0, 4), np.uint8), box=(5, 5, 0, 0))
+    with pytest.raises(UserError, match="layer 'neck': texture is 0x0 pixels"):
+        inp_bytes(rig)
+
+
+@pytest.mark.parametrize("fmt", ["cubism", "inochi2d"])
+def test_opacity_track_outside_unit_range(rig, tmp_path, capsys, fmt):
+    """Used to export with exit 0 and a fade 0.46 off the runtime's (measured by
+    --verify): the formats interpolate values clipped at each key."""
+    t = rig.tracks[0]
+    rig.tracks[0] = dataclasses.replace(t, opacity=np.array([-5, 0.5, 7.0], np.float32))
+    _refused(capsys, _export(_bundle(rig, tmp_path), fmt, tmp_path / "out"),
+             f"layer {t.layer!r}, parameter {t.parameter!r}: opacity -5", "[0, 1]")
+
+
+def test_keys_closer_than_the_core_resolves(rig, tmp_path, capsys):
+    """Keys 1e-45 apart used to export with exit 0 and a 14 px error at that key (the
+    Core snaps a value within 10**-decimal_places of a key to the key)."""
+    t = rig.tracks[0]
+    keys = np.array([-30, 0, np.nextafter(np.float32(0), np.float32(1))], np.float32)
+    rig.tracks[0] = dataclasses.replace(t, keys=keys)
+    _refused(capsys, _export(_bundle(rig, tmp_path), "cubism", tmp_path / "out"),
+             f"layer {t.layer!r}, parameter {t.parameter!r}: keys 0 and 1.4013e-45", "closer than 1e-05")

@@ -40,6 +40,14 @@ def require_u16_meshes(rig: Rig, limit_name: str) -> None:
             )
 
 
+def require_textures(rig: Rig, fmt: str) -> None:
+    """Every layer texture must hold a pixel: ``fmt`` stores each one as a PNG."""
+    for l in rig.layers:
+        h, w = l.texture.shape[:2]
+        if h < 1 or w < 1:
+            raise UserError(f"layer {l.id!r}: texture is {w}x{h} pixels; {fmt} needs at least 1x1")
+
+
 def _texts(rig: Rig):
     """(what, text) for every string an exporter writes."""
     for l in rig.layers:
@@ -96,6 +104,20 @@ def require_float32_parameters(rig: Rig, fmt: str) -> None:
             raise UserError(
                 f"parameter {p.id!r}: range [{lo!r}, {hi!r}] is wider than float32 holds "
                 f"(±{FLOAT32_MAX:.4g}), which {fmt} stores parameters in"
+            )
+
+
+def require_opacity_tracks(rig: Rig, fmt: str) -> None:
+    """Opacity track values must lie in [0, 1] (``Track``'s contract): the runtime clips
+    the interpolated sum, ``fmt`` interpolates values clipped at each key, so a value
+    outside would export a different fade."""
+    for t in rig.tracks:
+        if t.opacity is not None and t.opacity.size and not (
+                (t.opacity >= 0).all() and (t.opacity <= 1).all()):
+            bad = t.opacity[(t.opacity < 0) | (t.opacity > 1)][0]
+            raise UserError(
+                f"layer {t.layer!r}, parameter {t.parameter!r}: opacity {float(bad):g} is "
+                f"outside [0, 1], which {fmt} cannot reproduce"
             )
 
 

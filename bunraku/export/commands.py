@@ -12,6 +12,9 @@ from bunraku.errors import UserError
 FORMATS = ("cubism", "inochi2d", "psd")
 #: Most random poses --verify compares (each one is a Core update and a pose).
 MAX_VERIFY = 100_000
+#: Longest model name: it names files (NAME.physics3.json, the writers' temporary
+#: .NAME.psd.XXXXXXXX.tmp) that must stay within the usual 255-byte file-name limit.
+MAX_NAME = 200
 
 
 def check_args(args) -> None:
@@ -26,10 +29,38 @@ def check_args(args) -> None:
 
 
 def _name(bundle: str, given: str | None) -> str:
+    """The model name: --name, else the bundle's (shortened to MAX_NAME)."""
     from bunraku.export.cubism import model_name
 
+    if given:
+        name = model_name(given)
+        if len(name) > MAX_NAME:
+            raise UserError(f"--name: {len(name)} characters; at most {MAX_NAME} (it names the output files)")
+        return name
     stem = Path(bundle.rstrip("/")).name
-    return model_name(given or (stem[: -len(".bunraku")] if stem.endswith(".bunraku") else stem))
+    return model_name(stem[: -len(".bunraku")] if stem.endswith(".bunraku") else stem)[:MAX_NAME]
+
+
+def _write_file(rig, args, out: Path, name: str) -> Path:
+    """Write OUT_DIR/NAME.inp or OUT_DIR/NAME.psd; return its path."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: exists and is not a folder")
+    if args.to == "inochi2d":
+        from bunraku.export.inochi2d import export_inochi2d
+
+        return export_inochi2d(rig, out / f"{name}.inp", force=args.force, name=name)
+    from bunraku.export.psd import export_psd
+
+    return export_psd(rig, out / f"{name}.psd", force=args.force)
+
+
+def _writing(out: Path, write):
+    """Run ``write()``; an OS refusal (a parent that is a file, a name too long, no
+    permission, a full disk) becomes one line naming the output."""
+    try:
+        return write()
+    except OSError as e:
+        raise UserError(f"{out}: cannot write the export ({e.strerror or e})") from None
 
 
 def _export(args) -> int:
@@ -42,7 +73,8 @@ def _export(args) -> int:
         from bunraku.cubism.core import CubismModel
         from bunraku.export.cubism import export_cubism
 
-        res = export_cubism(rig, out, name=name, force=args.force, max_atlases=args.max_atlases)
+        res = _writing(out, lambda: export_cubism(rig, out, name=name, force=args.force,
+                                                  max_atlases=args.max_atlases))
         for w in res.warnings:
             print(f"bunraku: warning: {w}", file=sys.stderr)
         model = CubismModel.from_file(out / res.moc3)
@@ -58,16 +90,7 @@ def _export(args) -> int:
                 print(f"  Core vs bunraku pose, {label}: max vertex error {c.max_px:.4f} px, "
                       f"max opacity error {c.max_opacity:.4f}, order mismatches {c.order_mismatches}/{c.poses}")
         return 0
-    if out.exists() and not out.is_dir():
-        raise UserError(f"{out}: exists and is not a folder")
-    if args.to == "inochi2d":
-        from bunraku.export.inochi2d import export_inochi2d
-
-        path = export_inochi2d(rig, out / f"{name}.inp", force=args.force, name=name)
-    else:
-        from bunraku.export.psd import export_psd
-
-        path = export_psd(rig, out / f"{name}.psd", force=args.force)
+    path = _writing(out, lambda: _write_file(rig, args, out, name))
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) in {time.perf_counter() - t0:.2f} s")
     return 0
 

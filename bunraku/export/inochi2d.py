@@ -30,7 +30,7 @@ from PIL import Image
 from bunraku.errors import UserError
 from bunraku.export.checks import (
     MAX_FLOAT32_PX, MAX_U16_VERTICES, canvas_size, require_boxes, require_float32_parameters,
-    require_reach, require_text, require_u16_meshes,
+    require_opacity_tracks, require_reach, require_text, require_textures, require_u16_meshes,
 )
 from bunraku.rig.bundle import encode_png
 from bunraku.rig.model import Rig
@@ -139,8 +139,10 @@ def check_rig(rig: Rig) -> None:
     it keeps positions and parameters in float32 and indexes vertices with 16 bits."""
     require_u16_meshes(rig, "Inochi2D's limit")
     require_text(rig)
+    require_textures(rig, "Inochi2D")
     canvas_size(rig, "Inochi2D", MAX_FLOAT32_PX)
     require_float32_parameters(rig, "Inochi2D")
+    require_opacity_tracks(rig, "Inochi2D")
     require_boxes(rig, "Inochi2D", MAX_FLOAT32_PX)
     require_reach(rig, "Inochi2D")
 

@@ -19,8 +19,8 @@ from moc3 import CountIdx, Moc3, MocVersion
 
 from bunraku.errors import UserError
 from bunraku.export.checks import (
-    MAX_FLOAT32_PX, canvas_size, require_float32_parameters, require_reach, require_text,
-    require_u16_meshes,
+    MAX_FLOAT32_PX, canvas_size, require_float32_parameters, require_opacity_tracks,
+    require_reach, require_text, require_u16_meshes,
 )
 from bunraku.export.plan import Binding, LayerPlan, cu_scale, plan
 from bunraku.rig.model import Rig
@@ -114,6 +114,22 @@ class _Bindings:
         return self._band_index[key]
 
 
+def require_distinct_keys(rig: Rig) -> None:
+    """Keys of a track must lie at least 10**-decimal_places apart: the Core evaluates a
+    value that close to a key at that key, so the nearer key's pose would be lost."""
+    places = {p.id: decimal_places(p.min, p.max) for p in rig.parameters}
+    for t in rig.tracks:
+        gap = np.diff(t.keys.astype(np.float64))
+        step = 10.0 ** -places[t.parameter]
+        if gap.size and gap.min() < step:
+            i = int(np.argmin(gap))
+            raise UserError(
+                f"layer {t.layer!r}, parameter {t.parameter!r}: keys {float(t.keys[i]):g} and "
+                f"{float(t.keys[i + 1]):g} are closer than {step:g}, which the Cubism Core "
+                "cannot tell apart"
+            )
+
+
 def check_rig(rig: Rig) -> None:
     """Raise UserError (one line, naming the layer or parameter) for anything in a valid
     rig that a .moc3 cannot hold, so that no user input reaches ``validate_moc3``."""
@@ -121,6 +137,8 @@ def check_rig(rig: Rig) -> None:
     require_text(rig)
     canvas_size(rig, "Cubism", MAX_FLOAT32_PX)
     require_float32_parameters(rig, "Cubism")
+    require_opacity_tracks(rig, "Cubism")
+    require_distinct_keys(rig)
     for p in rig.parameters:
         # ids are NUL-terminated fixed fields: a NUL would cut the id short
         if not p.id or len(p.id.encode()) > MAX_ID_BYTES or "\0" in p.id:
