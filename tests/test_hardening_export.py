@@ -23,7 +23,7 @@ from bunraku.example import example_bundle_path
 from bunraku.export import psd as psd_mod
 from bunraku.export.cubism import cubism_files
 from bunraku.export.inochi2d import inp_bytes, read_inp
-from bunraku.export.plan import MAX_KEYFORM_FLOATS
+from bunraku.export.plan import MAX_KEYFORM_FLOATS, MAX_LAYER_PARAMETERS
 from bunraku.rig import Canvas, Mesh, Parameter, Track, load, save
 
 
@@ -223,7 +223,7 @@ def test_psd_canvas_limits(rig, tmp_path, capsys):
     out = tmp_path / "out"
     _refused(capsys, _export(_bundle(rig, tmp_path), "psd", out), "canvas.width", "30000")
     assert not out.exists()
-    for w, h in ((4097, 4096), (10**30, 640), (2**31, 2**31)):
+    for w, h in ((3073, 4096), (10**30, 640), (2**31, 2**31)):
         rig.canvas = Canvas(w, h)
         with pytest.raises(UserError, match="canvas"):
             psd_mod.check_rig(rig)  # checked without allocating the canvas
@@ -300,3 +300,14 @@ def test_keys_closer_than_the_core_resolves(rig, tmp_path, capsys):
     rig.tracks[0] = dataclasses.replace(t, keys=keys)
     _refused(capsys, _export(_bundle(rig, tmp_path), "cubism", tmp_path / "out"),
              f"layer {t.layer!r}, parameter {t.parameter!r}: keys 0 and 1.4013e-45", "closer than 1e-05")
+
+
+def test_too_many_parameters_on_one_layer(rig, tmp_path, capsys):
+    """Planning costs the square of a layer's parameters: 200 on one layer took minutes."""
+    l = rig.layers[3]
+    rng = np.random.default_rng(0)
+    for j in range(MAX_LAYER_PARAMETERS + 1):
+        rig.parameters.append(Parameter(f"ParamP{j}", 0, 0, 1))
+        rig.tracks.append(Track(l.id, f"ParamP{j}", [0, 1], rng.normal(0, 0.01, (2, l.mesh.vertex_count, 2))))
+    _refused(capsys, _export(_bundle(rig, tmp_path), "cubism", tmp_path / "out"),
+             f"layer {l.id!r}: moved by", f"above the exporter's {MAX_LAYER_PARAMETERS}")

@@ -46,6 +46,10 @@ CELL_MARGIN = 0.02
 #: largest sample model (Gantzert_Felixander, 180 layers) needs 1.74 M numbers in all,
 #: its largest mesh grid 15 keyforms.
 MAX_KEYFORM_FLOATS = 2**23
+#: Most parameters that may move one layer: choosing its warp chain costs about the
+#: square of their number (measured: 160 on one 90-vertex layer took 14 s). The sample
+#: models move a layer by at most 20.
+MAX_LAYER_PARAMETERS = 64
 
 
 @dataclass
@@ -380,12 +384,29 @@ def require_grid_budget(rig: Rig) -> None:
         )
 
 
+def require_layer_parameters(rig: Rig) -> None:
+    """Refuse (UserError) a layer moved by more than MAX_LAYER_PARAMETERS parameters
+    (counted as ``_motions`` does: tracks of two keys or more that move or fade)."""
+    count: dict[str, int] = {}
+    for t in rig.tracks:
+        if t.keys.size > 1 and (t.opacity is not None or t.draw_order is not None
+                                or bool(np.any(t.offsets != 0))):
+            count[t.layer] = count.get(t.layer, 0) + 1
+    for layer, n in count.items():
+        if n > MAX_LAYER_PARAMETERS:
+            raise UserError(
+                f"layer {layer!r}: moved by {n} parameters, above the exporter's "
+                f"{MAX_LAYER_PARAMETERS}"
+            )
+
+
 def plan(rig: Rig, full_grid: bool = False) -> list[LayerPlan]:
     """Plans for every layer, in rig order. Draw orders are shifted so that the smallest
     keyform draw order is 0.5: rig orders that are whole multiples of 1/DRAW_ORDER_SCALE
     then sit half-way between the integers the Core truncates to, out of reach of
     float32 rounding in its interpolation (measured: 48000 interpolated to 47999.99).
-    UserError when the mesh grids would exceed MAX_KEYFORM_FLOATS."""
+    UserError when a layer has too many parameters or the mesh grids too many numbers."""
+    require_layer_parameters(rig)
     require_grid_budget(rig)
     _, _, to_cu = cu_scale(rig)
     index = {l.id: i for i, l in enumerate(rig.layers)}

@@ -27,6 +27,11 @@ from bunraku.rig.model import Rig
 MAX_PSD_SIDE = 30000
 #: Layer rectangles are signed 32-bit.
 MAX_PSD_COORD = 2**31 - 1
+#: Most canvas pixels: psd-tools composites the whole canvas when saving, about 100 B a
+#: pixel (measured: 0.95 GB at 3000x3000, 1.69 GB at 4096x4096 with one small layer), so
+#: this keeps an export under 1.5 GB; it is also within the pixel limit that
+#: ``bunraku.decompose.psd.load_psd`` reads a PSD back with.
+MAX_PSD_PIXELS = min(3072 * 4096, MAX_PIXELS)
 #: psd-tools holds names in 255-character fields.
 MAX_NAME = 255
 
@@ -44,16 +49,15 @@ def _name_ok(what: str, name: str) -> bool:
 
 
 def check_rig(rig: Rig) -> tuple[int, int]:
-    """The canvas size, after refusing (UserError, one line) what a PSD cannot hold or
-    bunraku could not read back (``bunraku.decompose.psd.load_psd`` keeps the tool's
-    pixel limit; psd-tools composites the whole canvas when saving, ~110 B a pixel)."""
+    """The canvas size, after refusing (UserError, one line) what a PSD cannot hold, what
+    bunraku could not read back and canvases above MAX_PSD_PIXELS."""
     require_layers(rig)
     require_text(rig)
     w, h = canvas_size(rig, "PSD", MAX_PSD_SIDE)
-    if w * h > MAX_PIXELS:
+    if w * h > MAX_PSD_PIXELS:
         raise UserError(
-            f"canvas: {w}x{h} = {w * h:,} pixels, above the limit of {MAX_PIXELS:,} that "
-            "bunraku reads PSDs back with"
+            f"canvas: {w}x{h} = {w * h:,} pixels, above the PSD export's limit of "
+            f"{MAX_PSD_PIXELS:,}"
         )
     require_boxes(rig, "PSD", MAX_PSD_COORD)
     for l in rig.layers:
