@@ -22,7 +22,7 @@ from bunraku.errors import UserError
 from bunraku.example import example_bundle_path
 from bunraku.export import psd as psd_mod
 from bunraku.export.cubism import cubism_files
-from bunraku.export.inochi2d import inp_bytes, read_inp
+from bunraku.export.inochi2d import MAX_BINDING_VALUES, inp_bytes, read_inp
 from bunraku.export.plan import MAX_KEYFORM_FLOATS, MAX_LAYER_PARAMETERS
 from bunraku.rig import Canvas, Mesh, Parameter, Track, load, save
 
@@ -64,6 +64,12 @@ def _set_layer(rig, i, **changes):
 
 def _set_param(rig, i, **changes):
     rig.parameters[i] = dataclasses.replace(rig.parameters[i], **changes)
+
+
+def _first_layers(rig, n):
+    """Keep the first ``n`` layers (and their tracks): smaller, faster exports."""
+    rig.layers[:] = rig.layers[:n]
+    rig.tracks[:] = [t for t in rig.tracks if t.layer in {l.id for l in rig.layers}]
 
 
 # -- numbers a format cannot hold -------------------------------------------------------
@@ -197,6 +203,7 @@ def test_psd_long_names_refused(rig, tmp_path, capsys):
 def test_psd_names_outside_mac_roman(rig, tmp_path, capsys):
     """Japanese layer and group names used to crash the legacy (Mac Roman) name field;
     they now go through the Unicode name block and read back unchanged."""
+    _first_layers(rig, 4)
     for i in range(len(rig.layers)):
         _set_layer(rig, i, name=f"顔{i}", part="部/品" if i % 2 else "")
     out = tmp_path / "out"
@@ -230,6 +237,7 @@ def test_psd_canvas_limits(rig, tmp_path, capsys):
 
 
 def test_psd_integral_float_canvas(rig, tmp_path):
+    _first_layers(rig, 2)
     rig.canvas = Canvas(480.0, 640.0)
     path = psd_mod.export_psd(rig, tmp_path / "out" / "x.psd")
     assert PSDImage.open(path).size == (480, 640)
@@ -311,3 +319,16 @@ def test_too_many_parameters_on_one_layer(rig, tmp_path, capsys):
         rig.tracks.append(Track(l.id, f"ParamP{j}", [0, 1], rng.normal(0, 0.01, (2, l.mesh.vertex_count, 2))))
     _refused(capsys, _export(_bundle(rig, tmp_path), "cubism", tmp_path / "out"),
              f"layer {l.id!r}: moved by", f"above the exporter's {MAX_LAYER_PARAMETERS}")
+
+
+def test_inochi2d_binding_budget(rig, tmp_path, capsys):
+    """One parameter whose 25 tracks have 120 distinct keys each: every binding holds
+    all 3,000 axis points (about 10 M numbers, a gigabyte of JSON to build)."""
+    rig.parameters.append(Parameter("ParamSweep", 0, 0, 1))
+    k = 120
+    for i, l in enumerate(rig.layers):
+        keys = np.sort(np.random.default_rng(i).uniform(0, 1, k)).astype(np.float32)
+        rig.tracks.append(Track(l.id, "ParamSweep", np.unique(keys),
+                                np.full((np.unique(keys).size, l.mesh.vertex_count, 2), 0.01)))
+    _refused(capsys, _export(_bundle(rig, tmp_path), "inochi2d", tmp_path / "out"),
+             "parameter bindings would hold", f"{MAX_BINDING_VALUES:,}")

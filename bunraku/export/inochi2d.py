@@ -42,6 +42,11 @@ NO_TEXTURE = 4294967295
 ROOT_UUID = 1
 PART_UUID0 = 1000
 PARAM_UUID0 = 100000
+#: Most binding values (numbers) a puppet may hold. Every binding of a parameter holds a
+#: value at each of its axis points, the union of all its tracks' keys, so a small file
+#: of many tracks with distinct keys asks for the square of its size (and the JSON text
+#: costs ~100 B a number to build).
+MAX_BINDING_VALUES = 2**23
 
 
 class InpError(ValueError):
@@ -134,6 +139,20 @@ def puppet_json(rig: Rig, name: str) -> dict:
     }
 
 
+def binding_values(rig: Rig) -> int:
+    """How many numbers the parameter bindings of ``puppet_json`` hold."""
+    axis: dict[str, set[float]] = {p.id: {float(p.min), float(p.max)} for p in rig.parameters}
+    clamp = {p.id: p.clamp for p in rig.parameters}
+    for t in rig.tracks:
+        axis[t.parameter].update(clamp[t.parameter](float(k)) for k in t.keys)
+    total = 0
+    for t in rig.tracks:
+        per_point = (2 * t.offsets.shape[1] if np.any(t.offsets != 0) else 0) \
+            + (t.opacity is not None) + (t.draw_order is not None)
+        total += len(axis[t.parameter]) * per_point
+    return total
+
+
 def check_rig(rig: Rig) -> None:
     """Raise UserError (one line) for anything in a valid rig that Inochi2D cannot hold:
     it keeps positions and parameters in float32 and indexes vertices with 16 bits."""
@@ -145,6 +164,12 @@ def check_rig(rig: Rig) -> None:
     require_opacity_tracks(rig, "Inochi2D")
     require_boxes(rig, "Inochi2D", MAX_FLOAT32_PX)
     require_reach(rig, "Inochi2D")
+    n = binding_values(rig)
+    if n > MAX_BINDING_VALUES:
+        raise UserError(
+            f"rig: its parameter bindings would hold {n:,} numbers (every track valued at "
+            f"every key of its parameter), above the exporter's {MAX_BINDING_VALUES:,}"
+        )
 
 
 def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
