@@ -332,3 +332,17 @@ def test_inochi2d_binding_budget(rig, tmp_path, capsys):
                                 np.full((np.unique(keys).size, l.mesh.vertex_count, 2), 0.01)))
     _refused(capsys, _export(_bundle(rig, tmp_path), "inochi2d", tmp_path / "out"),
              "parameter bindings would hold", f"{MAX_BINDING_VALUES:,}")
+
+
+def test_large_draw_orders(rig, tmp_path, capsys):
+    """A draw-order track reaching ±2 M: a keyform draw order of 3932021.9 is stored as
+    3932022.0 in float32, past the draw-order group's maximum (MocInvalid traceback).
+    Legitimate: it now exports and the Core loads it."""
+    _first_layers(rig, 3)
+    t = rig.tracks[0]
+    rig.tracks[0] = dataclasses.replace(
+        t, draw_order=np.array([1740289.7, 1263414.2, -1989046.0], np.float32))
+    out = tmp_path / "out"
+    assert main(_export(_bundle(rig, tmp_path), "cubism", out)) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    assert CubismModel.from_file(out / "r.moc3").drawable_count == 3

@@ -332,12 +332,15 @@ def build_moc3(rig: Rig, texture_index: list[int], atlas_uvs: list[np.ndarray],
     # py-moc3 packs indices as signed i16; the Core reads them unsigned.
     s["position_index.indices"] = np.where(idx > 32767, idx - 65536, idx).astype(int).tolist()
 
+    # The range covers the keyform draw orders as stored (float32) too: a large one can
+    # round up past an integer (1617823.9 is stored as 1617824.0).
     draw = np.asarray(mk_draw)
+    stored = draw.astype(np.float32).astype(np.float64)
     s["draw_order_group.object_begin_indices"] = [0]
     s["draw_order_group.object_counts"] = [n_meshes]
     s["draw_order_group.object_total_counts"] = [n_meshes]
-    s["draw_order_group.min_draw_orders"] = [int(np.floor(draw.max()))]  # label swap: max
-    s["draw_order_group.max_draw_orders"] = [int(np.floor(draw.min()))]  # label swap: min
+    s["draw_order_group.min_draw_orders"] = [int(np.floor(max(draw.max(), stored.max())))]  # label swap: max
+    s["draw_order_group.max_draw_orders"] = [int(np.floor(min(draw.min(), stored.min())))]  # label swap: min
     s["draw_order_group_object.types"] = [0] * n_meshes
     s["draw_order_group_object.indices"] = list(range(n_meshes))
     s["draw_order_group_object.group_indices"] = [-1] * n_meshes
