@@ -230,7 +230,7 @@ def test_psd_canvas_limits(rig, tmp_path, capsys):
     out = tmp_path / "out"
     _refused(capsys, _export(_bundle(rig, tmp_path), "psd", out), "canvas.width", "30000")
     assert not out.exists()
-    for w, h in ((3073, 4096), (10**30, 640), (2**31, 2**31)):
+    for w, h in ((3073, 4096), (10**30, 640), (2**31, 2**31), (10**400, 640), (float("nan"), 640)):
         rig.canvas = Canvas(w, h)
         with pytest.raises(UserError, match="canvas"):
             psd_mod.check_rig(rig)  # checked without allocating the canvas

@@ -77,10 +77,11 @@ def canvas_size(rig: Rig, fmt: str, max_side: int) -> tuple[int, int]:
     sizes and sides above ``max_side`` (the limit of ``fmt``) refused."""
     out = []
     for name, v in (("width", rig.canvas.width), ("height", rig.canvas.height)):
-        if not float(v).is_integer() or v < 1:
-            raise UserError(f"canvas.{name}: {v!r} is not a whole positive number of pixels")
+        # compared before any float() of it: an int of 400 digits has no float
         if v > max_side:
-            raise UserError(f"canvas.{name}: {int(v)} px is above {fmt}'s limit of {max_side} px")
+            raise UserError(f"canvas.{name}: {v!r} px is above {fmt}'s limit of {max_side} px")
+        if not (v >= 1 and float(v).is_integer()):  # nan fails both
+            raise UserError(f"canvas.{name}: {v!r} is not a whole positive number of pixels")
         out.append(int(v))
     return out[0], out[1]
 
