@@ -7,14 +7,36 @@ import time
 from pathlib import Path
 
 from bunraku.cli.args import load_bundle
+from bunraku.errors import UserError
 from bunraku.export import FORMATS
+
+#: Most random poses --verify compares (each one is a Core update and a pose).
+MAX_VERIFY = 100_000
+#: Longest model name: it names files (NAME.physics3.json, the writers' temporary
+#: siblings) that must stay within the usual 255-byte file-name limit.
+MAX_NAME = 200
+
+
+def check_args(verify: int, max_atlases: int | None) -> None:
+    """Refuse (UserError) option values that make no sense, before anything is read."""
+    if not 0 <= verify <= MAX_VERIFY:
+        raise UserError(f"--verify {verify}: the number of random poses must be 0 to {MAX_VERIFY:,} "
+                        "(0, the default, skips the check)")
+    if max_atlases is not None and max_atlases < 1:
+        raise UserError(f"--max-atlases {max_atlases}: at least 1 atlas is needed")
 
 
 def _name(bundle: str, given: str | None) -> str:
+    """The model name: --name, else the bundle's (shortened to MAX_NAME)."""
     from bunraku.export.cubism import model_name
 
+    if given:
+        name = model_name(given)
+        if len(name) > MAX_NAME:
+            raise UserError(f"--name: {len(name)} characters; at most {MAX_NAME} (it names the output files)")
+        return name
     stem = Path(bundle.rstrip("/")).name
-    return model_name(given or (stem[: -len(".bunraku")] if stem.endswith(".bunraku") else stem))
+    return model_name(stem[: -len(".bunraku")] if stem.endswith(".bunraku") else stem)[:MAX_NAME]
 
 
 def run_export(rig, bundle: str, fmt: str, out: Path, name: str | None = None, force: bool = False,
@@ -22,10 +44,14 @@ def run_export(rig, bundle: str, fmt: str, out: Path, name: str | None = None, f
     """Export and report: the one path for ``bunraku export`` and ``bunraku rig --export``."""
     from bunraku.export import export
 
+    check_args(verify, max_atlases)
     name = _name(bundle, name)
     t0 = time.perf_counter()
     options = {"max_atlases": max_atlases} if fmt == "cubism" else {}
-    res = export(rig, fmt, out, name=name, overwrite=force, **options)
+    try:
+        res = export(rig, fmt, out, name=name, overwrite=force, **options)
+    except OSError as e:  # a parent that is a file, a name too long, no permission, a full disk
+        raise UserError(f"{out}: cannot write the export ({e.strerror or e})") from None
     for w in res.warnings:
         print(f"bunraku: warning: {w}", file=sys.stderr)
     if fmt != "cubism":
@@ -50,6 +76,7 @@ def run_export(rig, bundle: str, fmt: str, out: Path, name: str | None = None, f
 
 
 def _export(args) -> int:
+    check_args(args.verify, args.max_atlases)
     rig = load_bundle(args.bundle)
     run_export(rig, args.bundle, args.to, Path(args.output), args.name, args.force, args.max_atlases, args.verify)
     return 0

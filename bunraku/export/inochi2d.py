@@ -29,7 +29,10 @@ from PIL import Image
 
 from bunraku.errors import UserError
 from bunraku.fsio import check_output, write_file
-from bunraku.export.checks import MAX_U16_VERTICES, require_u16_meshes
+from bunraku.export.checks import (
+    MAX_FLOAT32_PX, MAX_U16_VERTICES, canvas_size, require_boxes, require_float32_parameters,
+    require_opacity_tracks, require_reach, require_text, require_textures, require_u16_meshes,
+)
 from bunraku.rig.bundle import encode_png
 from bunraku.rig.model import Rig
 
@@ -40,6 +43,11 @@ NO_TEXTURE = 4294967295
 ROOT_UUID = 1
 PART_UUID0 = 1000
 PARAM_UUID0 = 100000
+#: Most binding values (numbers) a puppet may hold. Every binding of a parameter holds a
+#: value at each of its axis points, the union of all its tracks' keys, so a small file
+#: of many tracks with distinct keys asks for the square of its size (and the JSON text
+#: costs ~100 B a number to build).
+MAX_BINDING_VALUES = 2**23
 
 
 class InpError(ValueError):
@@ -132,9 +140,42 @@ def puppet_json(rig: Rig, name: str) -> dict:
     }
 
 
-def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
-    """The whole .inp file."""
+def binding_values(rig: Rig) -> int:
+    """How many numbers the parameter bindings of ``puppet_json`` hold."""
+    axis: dict[str, set[float]] = {p.id: {float(p.min), float(p.max)} for p in rig.parameters}
+    clamp = {p.id: p.clamp for p in rig.parameters}
+    for t in rig.tracks:
+        axis[t.parameter].update(clamp[t.parameter](float(k)) for k in t.keys)
+    total = 0
+    for t in rig.tracks:
+        per_point = (2 * t.offsets.shape[1] if np.any(t.offsets != 0) else 0) \
+            + (t.opacity is not None) + (t.draw_order is not None)
+        total += len(axis[t.parameter]) * per_point
+    return total
+
+
+def check_rig(rig: Rig) -> None:
+    """Raise UserError (one line) for anything in a valid rig that Inochi2D cannot hold:
+    it keeps positions and parameters in float32 and indexes vertices with 16 bits."""
     require_u16_meshes(rig, "Inochi2D's limit")
+    require_text(rig)
+    require_textures(rig, "Inochi2D")
+    canvas_size(rig, "Inochi2D", MAX_FLOAT32_PX)
+    require_float32_parameters(rig, "Inochi2D")
+    require_opacity_tracks(rig, "Inochi2D")
+    require_boxes(rig, "Inochi2D", MAX_FLOAT32_PX)
+    require_reach(rig, "Inochi2D")
+    n = binding_values(rig)
+    if n > MAX_BINDING_VALUES:
+        raise UserError(
+            f"rig: its parameter bindings would hold {n:,} numbers (every track valued at "
+            f"every key of its parameter), above the exporter's {MAX_BINDING_VALUES:,}"
+        )
+
+
+def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
+    """The whole .inp file; UserError for a rig Inochi2D cannot hold (check_rig)."""
+    check_rig(rig)
     payload = json.dumps(puppet_json(rig, name), separators=(",", ":")).encode("utf-8")
     out = io.BytesIO()
     out.write(MAGIC + struct.pack(">I", len(payload)) + payload)
