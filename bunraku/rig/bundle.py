@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import shutil
+import stat
+import struct
 import tempfile
-import warnings
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path, PurePosixPath
@@ -23,13 +25,31 @@ from PIL import Image
 
 from bunraku import __version__
 from bunraku.errors import UserError
-from bunraku.rig.model import Canvas, Layer, Mesh, Parameter, Rig, RigError, Track, validate
+from bunraku.images import read_rgba
+from bunraku.rig.model import (
+    F32_MAX, MAX_TEXTURE_PIXELS_TOTAL, Canvas, Layer, Mesh, Parameter, Rig, RigError, Track, check_box,
+    check_canvas, validate,
+)
 
 FORMAT_VERSION = 1
 RIG_JSON = "rig.json"
 BUFFER_NAME = "rig.bin"
 _DTYPES = {"float32": np.dtype("<f4"), "uint32": np.dtype("<u4")}
 _ALIGN = 8
+#: rig.json above this is refused unread (the example's is 40 KB, a big imported model's
+#: a few MB).
+MAX_RIG_JSON_BYTES = 64 << 20
+#: rig.bin; accessors may not overlap, so this bounds all arrays together too.
+MAX_BUFFER_BYTES = 256 << 20
+#: One texture file (a 4096x4096 PNG of RGBA noise is about 64 MiB).
+MAX_TEXTURE_BYTES = 96 << 20
+#: rig.json nests at most this deep below a top-level field (``meta`` is free-form).
+MAX_DEPTH = 64
+_MAX_PATH = 1024  # characters in a bundle-relative path
+_MAX_NAME = 255  # bytes in one path component (the usual file-system limit)
+_MAX_MESSAGE = 300  # characters of an error message (schema messages quote the input)
+_ACCESSOR_DTYPES = {"vertices": "float32", "uvs": "float32", "triangles": "uint32", "offsets": "float32"}
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 class BundleError(UserError, ValueError):
@@ -180,50 +200,230 @@ def _field(path_parts) -> str:
     return out or "(top level)"
 
 
+def _clip(text: str, limit: int = _MAX_MESSAGE) -> str:
+    """``text`` as one line of at most ``limit`` characters (error messages quote input)."""
+    text = text.replace("\r", "\\r").replace("\n", "\\n")
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _reason(e: BaseException) -> str:
+    return _clip(str(e).strip() or type(e).__name__, 120)
+
+
 def _safe_member(root: Path, rel: str, what: str) -> Path:
+    """The real path of bundle member ``rel``, named ``what`` in errors. Raises BundleError
+    for a path that is malformed (NUL, not UTF-8, too long), leaves the bundle (absolute,
+    ``..``, backslashes, ``~``, a symlink out) or cannot be resolved (a symlink loop)."""
+    src = root / RIG_JSON
+    if "\0" in rel:
+        raise BundleError(src, f"{what}: path contains a NUL byte")
+    try:
+        names = [len(part.encode("utf-8")) for part in PurePosixPath(rel).parts]
+    except UnicodeEncodeError:  # a lone surrogate from a JSON \ud800 escape
+        raise BundleError(src, f"{what}: path is not valid UTF-8 text") from None
+    if len(rel) > _MAX_PATH or max(names, default=0) > _MAX_NAME:
+        raise BundleError(src, f"{what}: path is too long ({len(rel):,} characters)")
     p = PurePosixPath(rel)
     if p.is_absolute() or ".." in p.parts or "\\" in rel or rel.startswith("~"):
-        raise BundleError(root / RIG_JSON, f"{what}: path {rel!r} leaves the bundle")
-    full = (root / p).resolve()
-    if not full.is_relative_to(root.resolve()):
-        raise BundleError(root / RIG_JSON, f"{what}: path {rel!r} leaves the bundle")
+        raise BundleError(src, f"{what}: path {rel!r} leaves the bundle")
+    try:
+        base = root.resolve(strict=True)
+        full = (base / p).resolve()
+    except (OSError, RuntimeError) as e:  # RuntimeError: a symlink loop (Python < 3.13)
+        raise BundleError(src, f"{what}: path {rel!r} cannot be resolved ({_reason(e)})") from None
+    if not full.is_relative_to(base):
+        raise BundleError(src, f"{what}: path {rel!r} leaves the bundle")
     return full
 
 
-def _read_array(buf: bytes, acc: dict, shape: tuple[int, ...], what: str, src: Path) -> np.ndarray:
-    if tuple(acc["shape"]) != shape:
-        raise BundleError(src, f"{what}: shape {acc['shape']} disagrees with the counts {list(shape)}")
-    dt = _DTYPES[acc["dtype"]]
-    n = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
-    start = acc["byte_offset"]
-    if start + n > len(buf):
-        raise BundleError(src, f"{what}: reaches byte {start + n} past the buffer's {len(buf)} bytes")
-    arr = np.frombuffer(buf, dt, count=int(np.prod(shape, dtype=np.int64)), offset=start).reshape(shape)
-    if dt.kind == "f" and not np.isfinite(arr).all():
+def _open_regular(path: Path, what: str, missing: str):
+    """(binary file, size) of the regular file at the resolved member ``path``. Opened
+    without following a symlink (``path`` is resolved, so one there now was swapped in
+    after the check) and without blocking (a FIFO is refused, not waited on)."""
+    flags = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        raise BundleError(path, f"{what}: {missing}") from None
+    except OSError as e:
+        raise BundleError(path, f"{what}: cannot be opened ({_reason(e)})") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise BundleError(path, f"{what}: not a regular file")
+    return os.fdopen(fd, "rb"), st.st_size
+
+
+def _read_doc(root: Path) -> dict:
+    """rig.json parsed: its size is checked before it is read, and JSON nested deeper than
+    the parser's recursion limit is refused rather than crashing it."""
+    src = root / RIG_JSON
+    f, size = _open_regular(_safe_member(root, RIG_JSON, RIG_JSON), RIG_JSON, "file is missing")
+    with f:
+        if size > MAX_RIG_JSON_BYTES:
+            raise BundleError(src, f"is {size:,} bytes, above the limit of {MAX_RIG_JSON_BYTES:,}")
+        raw = f.read(MAX_RIG_JSON_BYTES + 1)
+    try:
+        doc = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
+    except RecursionError:
+        raise BundleError(src, f"nested too deeply (the limit is {MAX_DEPTH} levels)") from None
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
+        raise BundleError(src, f"invalid JSON ({_reason(e)})") from None
+    if not isinstance(doc, dict):
+        raise BundleError(src, "top level is not an object")
+    return doc
+
+
+def _too_deep(doc: dict, limit: int) -> str | None:
+    """The first top-level field of ``doc`` holding containers nested more than ``limit``
+    deep (the field's own value is level 1), or None. Iterative: a recursive walk is what
+    this guards against."""
+    for key, value in doc.items():
+        stack = [(value, 1)]
+        while stack:
+            v, depth = stack.pop()
+            if depth > limit:
+                return key
+            children = v.values() if isinstance(v, dict) else v
+            stack.extend((c, depth + 1) for c in children if isinstance(c, (dict, list)))
+    return None
+
+
+def _int_accessor(acc: dict) -> None:
+    acc["byte_offset"] = int(acc["byte_offset"])
+    acc["shape"] = [int(n) for n in acc["shape"]]
+
+
+def _integers(doc: dict) -> None:
+    """Turn every integer field into a Python int, in place. JSON Schema's "integer"
+    accepts integral floats (``79.0``, ``1e30``), so this is how they are read; all size
+    arithmetic below is then exact (no int64 overflow)."""
+    for k in ("width", "height"):
+        doc["canvas"][k] = int(doc["canvas"][k])
+    doc["buffer"]["byte_length"] = int(doc["buffer"]["byte_length"])
+    for d in doc["layers"]:
+        d["box"] = [int(v) for v in d["box"]]
+        m = d["mesh"]
+        m["vertex_count"], m["triangle_count"] = int(m["vertex_count"]), int(m["triangle_count"])
+        for k in ("vertices", "triangles", "uvs"):
+            _int_accessor(m[k])
+    for t in doc["tracks"]:
+        _int_accessor(t["offsets"])
+
+
+def _accessors(doc: dict, src: Path) -> list[tuple[str, dict, tuple[int, ...]]]:
+    """(field, accessor, shape the counts give) for every array, in rig.json order."""
+    out = []
+    counts = {}
+    for i, d in enumerate(doc["layers"]):
+        m = d["mesh"]
+        nv, nt = m["vertex_count"], m["triangle_count"]
+        counts[d["id"]] = nv
+        for k, shape in (("vertices", (nv, 2)), ("triangles", (nt, 3)), ("uvs", (nv, 2))):
+            out.append((f"layers[{i}].mesh.{k}", m[k], shape))
+    for i, t in enumerate(doc["tracks"]):
+        if t["layer"] not in counts:
+            raise BundleError(src, f"tracks[{i}].layer: no layer with id {_clip(repr(t['layer']), 80)}")
+        out.append((f"tracks[{i}].offsets", t["offsets"], (len(t["keys"]), counts[t["layer"]], 2)))
+    return out
+
+
+def _check_layout(accessors, byte_length: int, src: Path) -> None:
+    """Every accessor has its field's dtype, the counts' shape and the writer's alignment,
+    lies inside the buffer, and overlaps no other (so their arrays together never exceed
+    the buffer: nothing is allocated from a declared number before this holds)."""
+    spans = []
+    for what, acc, shape in accessors:
+        want = _ACCESSOR_DTYPES[what.rsplit(".", 1)[1]]
+        if acc["dtype"] != want:
+            raise BundleError(src, f"{what}: dtype {acc['dtype']!r}, expected {want!r}")
+        if tuple(acc["shape"]) != shape:
+            raise BundleError(src, f"{what}: shape {acc['shape']} disagrees with the counts {list(shape)}")
+        start = acc["byte_offset"]
+        if start % _ALIGN:
+            raise BundleError(src, f"{what}: byte_offset {start} is not a multiple of {_ALIGN}")
+        end = start + math.prod(shape) * _DTYPES[want].itemsize
+        if end > byte_length:
+            raise BundleError(src, f"{what}: reaches byte {end} past the buffer's {byte_length} bytes")
+        if end > start:
+            spans.append((start, end, what))
+    spans.sort(key=lambda s: s[:2])
+    for (_, prev_end, prev), (start, _, what) in zip(spans, spans[1:]):
+        if start < prev_end:
+            raise BundleError(src, f"{what}: overlaps {prev} in the buffer")
+
+
+def _read_array(f, acc: dict, shape: tuple[int, ...], what: str, src: Path) -> np.ndarray:
+    """Read one accessor (already checked by ``_check_layout``) from the open buffer."""
+    arr = np.empty(shape, _DTYPES[acc["dtype"]])
+    if arr.size:
+        f.seek(acc["byte_offset"])
+        if f.readinto(arr.reshape(-1).view(np.uint8)) != arr.nbytes:
+            raise BundleError(src, f"{what}: the buffer ended early (it changed while being read)")
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
         raise BundleError(src, f"{what}: non-finite number")
     return arr
 
 
-def _read_png(root: Path, rel: str, what: str) -> np.ndarray:
+def _png_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR chunk, or None when there is none."""
+    if len(data) < 24 or data[12:16] != b"IHDR":
+        return None
+    return struct.unpack(">II", data[16:24])
+
+
+def _read_png(root: Path, rel: str, where: str, box: list[int]) -> np.ndarray:
+    """Layer ``where``'s texture: a PNG inside the bundle whose header size equals its box
+    (checked before any pixel is decoded), decoded by the tool's one image reader."""
+    what = f"{where}.texture"
     f = _safe_member(root, rel, what)
-    if not f.is_file():
-        raise BundleError(f, f"{what}: texture file is missing")
+    fh, size = _open_regular(f, what, "texture file is missing")
+    with fh:
+        if size > MAX_TEXTURE_BYTES:
+            raise BundleError(f, f"{what}: the file is {size:,} bytes, above the limit of {MAX_TEXTURE_BYTES:,}")
+        data = fh.read(MAX_TEXTURE_BYTES + 1)
+    if not data.startswith(_PNG_SIGNATURE):
+        raise BundleError(f, f"{what}: not a PNG file")
+    wh = _png_size(data)
+    if wh is None:
+        raise BundleError(f, f"{what}: unreadable PNG (no IHDR chunk)")
+    w, h = box[2], box[3]
+    if wh != (w, h):
+        raise BundleError(root / RIG_JSON, f"{where}.box: texture is {wh[0]}x{wh[1]} but the box says {w}x{h}")
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", Image.DecompressionBombWarning)
-            with Image.open(f) as im:
-                if im.format != "PNG":
-                    raise BundleError(f, f"{what}: not a PNG file")
-                im.load()
-                return np.asarray(im.convert("RGBA"))
-    except BundleError:
-        raise
-    except Exception as e:  # Pillow raises many types for broken files
-        raise BundleError(f, f"{what}: unreadable PNG ({type(e).__name__}: {e})") from None
+        return read_rgba(data, what, max_pixels=w * h, min_side=1)
+    except UserError as e:
+        raise BundleError(f, str(e)) from None
+
+
+def _float32s(values: list, what: str, src: Path) -> np.ndarray:
+    """``values`` as float32, refusing any that is not finite there (``1e39`` overflows)."""
+    for j, v in enumerate(values):
+        if not (math.isfinite(v) and abs(v) <= F32_MAX):
+            raise BundleError(src, f"{what}[{j}]: {v!r} is not a finite float32 number")
+    return np.array(values, np.float32)
+
+
+def _check_boxes(doc: dict, src: Path) -> None:
+    """Every box within bounds, and all textures together within the limit: checked before
+    the first texture is opened, so the declared sizes cost nothing."""
+    total = 0
+    for i, d in enumerate(doc["layers"]):
+        try:
+            check_box(d["box"], f"layers[{i}]")
+        except RigError as e:
+            raise BundleError(src, str(e)) from None
+        total += d["box"][2] * d["box"][3]
+        if total > MAX_TEXTURE_PIXELS_TOTAL:
+            raise BundleError(
+                src, f"layers[{i}].box: the layer textures add up to more than {MAX_TEXTURE_PIXELS_TOTAL:,} pixels"
+            )
 
 
 def load(path: Path | str) -> Rig:
-    """Read and fully validate a bundle directory."""
+    """Read and fully validate a bundle directory. Raises BundleError (one line naming the
+    file and the field) for anything malformed; reads only what rig.json references, each
+    size checked against the limits and the real files before anything is allocated."""
     root = Path(path)
     src = root / RIG_JSON
     if not root.exists():
@@ -232,72 +432,64 @@ def load(path: Path | str) -> Rig:
         raise BundleError(root, "not a bundle directory (expected a folder holding rig.json)")
     if not src.is_file():
         raise BundleError(root, f"not a bundle: {RIG_JSON} is missing")
-    try:
-        doc = json.loads(src.read_text(encoding="utf-8"), parse_constant=_reject_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
-        raise BundleError(src, f"invalid JSON ({e})") from None
-    if not isinstance(doc, dict):
-        raise BundleError(src, "top level is not an object")
+    doc = _read_doc(root)
     asset = doc.get("asset")
     if not isinstance(asset, dict) or "version" not in asset:
         raise BundleError(src, "asset.version: missing schema version")
     if asset.get("version") != FORMAT_VERSION:
         raise BundleError(
-            src, f"asset.version: schema version {asset.get('version')!r} is not supported (this is {FORMAT_VERSION})"
+            src, f"asset.version: schema version {_clip(repr(asset.get('version')), 40)} is not supported "
+            f"(this is {FORMAT_VERSION})"
         )
+    deep = _too_deep(doc, MAX_DEPTH)
+    if deep is not None:
+        raise BundleError(src, f"{_clip(deep, 40)}: nested more than {MAX_DEPTH} levels deep")
     err = jsonschema.exceptions.best_match(jsonschema.Draft202012Validator(schema()).iter_errors(doc))
     if err is not None:
-        raise BundleError(src, f"{_field(err.absolute_path)}: {err.message}")
+        raise BundleError(src, _clip(f"{_field(err.absolute_path)}: {err.message}"))
+    _integers(doc)
+    try:
+        check_canvas(doc["canvas"]["width"], doc["canvas"]["height"])
+    except RigError as e:
+        raise BundleError(src, str(e)) from None
+    _check_boxes(doc, src)
+    accessors = _accessors(doc, src)
 
     bpath = _safe_member(root, doc["buffer"]["uri"], "buffer.uri")
-    if not bpath.is_file():
-        raise BundleError(bpath, "buffer.uri: buffer file is missing")
-    buf = bpath.read_bytes()
-    if len(buf) != doc["buffer"]["byte_length"]:
-        state = "truncated" if len(buf) < doc["buffer"]["byte_length"] else "longer than declared"
-        raise BundleError(
-            bpath, f"buffer is {state}: {len(buf)} bytes, buffer.byte_length says {doc['buffer']['byte_length']}"
-        )
+    f, size = _open_regular(bpath, "buffer.uri", "buffer file is missing")
+    with f:
+        if size > MAX_BUFFER_BYTES:
+            raise BundleError(bpath, f"the buffer is {size:,} bytes, above the limit of {MAX_BUFFER_BYTES:,}")
+        declared = doc["buffer"]["byte_length"]
+        if size != declared:
+            state = "truncated" if size < declared else "longer than declared"
+            raise BundleError(bpath, f"buffer is {state}: {size} bytes, buffer.byte_length says {declared}")
+        _check_layout(accessors, size, src)
+        arrays = [_read_array(f, acc, shape, what, src) for what, acc, shape in accessors]
 
-    cw, ch = doc["canvas"]["width"], doc["canvas"]["height"]
     layers = []
     for i, d in enumerate(doc["layers"]):
-        what = f"layers[{i}]"
-        m = d["mesh"]
-        nv, nt = m["vertex_count"], m["triangle_count"]
-        verts = _read_array(buf, m["vertices"], (nv, 2), f"{what}.mesh.vertices", src)
-        tris = _read_array(buf, m["triangles"], (nt, 3), f"{what}.mesh.triangles", src)
-        uvs = _read_array(buf, m["uvs"], (nv, 2), f"{what}.mesh.uvs", src)
+        verts, tris, uvs = arrays[3 * i : 3 * i + 3]
+        nv = d["mesh"]["vertex_count"]
         if tris.size and int(tris.max()) >= nv:
-            raise BundleError(src, f"{what}.mesh.triangles: index {int(tris.max())} out of range (vertex_count {nv})")
-        tex = _read_png(root, d["texture"], f"{what}.texture")
-        x, y, w, h = d["box"]
-        if w < 1 or h < 1:
-            raise BundleError(src, f"{what}.box: size {w}x{h} is not positive")
-        if tex.shape[:2] != (h, w):
-            raise BundleError(
-                src, f"{what}.box: texture is {tex.shape[1]}x{tex.shape[0]} but the box says {w}x{h}"
-            )
+            raise BundleError(src, f"layers[{i}].mesh.triangles: index {int(tris.max())} out of range (vertex_count {nv})")
+        tex = _read_png(root, d["texture"], f"layers[{i}]", d["box"])
         layers.append(
             Layer(
                 id=d["id"],
                 name=d["name"],
                 cls=d["class"],
                 texture=tex,
-                box=(x, y, w, h),
-                mesh=Mesh(verts.copy(), tris.astype(np.int32), uvs.copy()),
+                box=tuple(d["box"]),
+                mesh=Mesh(verts, tris.astype(np.int32), uvs),
                 opacity=float(d.get("opacity", 1.0)),
                 part=d.get("part", ""),
             )
         )
-    counts = {l.id: l.mesh.vertex_count for l in layers}
     tracks = []
     for i, d in enumerate(doc["tracks"]):
         what = f"tracks[{i}]"
-        if d["layer"] not in counts:
-            raise BundleError(src, f"{what}.layer: no layer with id {d['layer']!r}")
         k = len(d["keys"])
-        offs = _read_array(buf, d["offsets"], (k, counts[d["layer"]], 2), f"{what}.offsets", src)
         for name in ("opacity", "draw_order"):
             if name in d and len(d[name]) != k:
                 raise BundleError(src, f"{what}.{name}: {len(d[name])} values for {k} keys")
@@ -305,14 +497,14 @@ def load(path: Path | str) -> Rig:
             Track(
                 layer=d["layer"],
                 parameter=d["parameter"],
-                keys=np.array(d["keys"], np.float32),
-                offsets=offs.copy(),
-                opacity=np.array(d["opacity"], np.float32) if "opacity" in d else None,
-                draw_order=np.array(d["draw_order"], np.float32) if "draw_order" in d else None,
+                keys=_float32s(d["keys"], f"{what}.keys", src),
+                offsets=arrays[3 * len(layers) + i],
+                opacity=_float32s(d["opacity"], f"{what}.opacity", src) if "opacity" in d else None,
+                draw_order=_float32s(d["draw_order"], f"{what}.draw_order", src) if "draw_order" in d else None,
             )
         )
     rig = Rig(
-        canvas=Canvas(cw, ch),
+        canvas=Canvas(doc["canvas"]["width"], doc["canvas"]["height"]),
         layers=layers,
         parameters=[
             Parameter(p["id"], float(p["min"]), float(p["default"]), float(p["max"]), p.get("name", ""))
@@ -329,9 +521,9 @@ def load(path: Path | str) -> Rig:
 
 
 def texture_paths(path: Path | str) -> list[str]:
-    """The texture path of every layer as written in a bundle's rig.json."""
-    doc = json.loads((Path(path) / RIG_JSON).read_text(encoding="utf-8"))
-    return [d["texture"] for d in doc["layers"]]
+    """The texture path of every layer as written in a bundle's rig.json (a bundle that
+    ``load`` accepted)."""
+    return [d["texture"] for d in _read_doc(Path(path))["layers"]]
 
 
 def _reject_constant(name: str):

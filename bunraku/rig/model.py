@@ -13,10 +13,27 @@ the texture's first texel, (1, 1) the bottom-right corner of its last.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from numbers import Integral
 
 import numpy as np
 
+from bunraku.images import MAX_PIXELS
 from bunraku.rig.taxonomy import SUBCLASSES
+
+#: Largest canvas side and area. Real Cubism canvases reach about 8000 px a side; the
+#: canvas is only a coordinate frame here, but exporters and renderers size buffers from it.
+MAX_CANVAS_SIDE = 32768
+MAX_CANVAS_PIXELS = 16384 * 16384
+#: All layer textures together (RGBA, 4 bytes a pixel: 512 MiB); one texture is at most
+#: ``MAX_PIXELS``, the tool's one image limit.
+MAX_TEXTURE_PIXELS_TOTAL = 8 * MAX_PIXELS
+#: A layer box's corner lies within this many pixels of the canvas origin (int32-safe
+#: for every exporter, far beyond any real layer).
+MAX_BOX_COORD = 1 << 24
+#: Vertices, UVs and offsets in shared-frame units: 100,000 canvas half-widths is far
+#: beyond any real layer, and keeps sums of thousands of offsets finite in float32.
+MAX_COORD = 1e5
+F32_MAX = float(np.finfo(np.float32).max)
 
 
 @dataclass
@@ -166,11 +183,47 @@ class RigError(ValueError):
     """A Rig that breaks an invariant; the message names the field."""
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, Integral) and not isinstance(v, bool)
+
+
+def check_canvas(width, height) -> None:
+    """Raise RigError unless the canvas is integer-sized, positive and within the limits."""
+    if not (_is_int(width) and _is_int(height)):
+        raise RigError(f"canvas: size {width!r}x{height!r} is not a pair of integers")
+    if width < 1 or height < 1:
+        raise RigError(f"canvas: size {width}x{height} is not positive")
+    if max(width, height) > MAX_CANVAS_SIDE or width * height > MAX_CANVAS_PIXELS:
+        raise RigError(
+            f"canvas: size {width}x{height} is above the limit of {MAX_CANVAS_SIDE} px a side "
+            f"and {MAX_CANVAS_PIXELS:,} pixels"
+        )
+
+
+def check_box(box, what: str) -> None:
+    """Raise RigError for a layer box whose size or position is out of bounds. The size
+    limit is the texture's (one texture at most ``MAX_PIXELS``)."""
+    x, y, w, h = box
+    if w < 1 or h < 1:
+        raise RigError(f"{what}.box: size {w}x{h} is not positive")
+    if w * h > MAX_PIXELS:
+        raise RigError(f"{what}.box: {w}x{h} = {w * h:,} pixels, above the limit of {MAX_PIXELS:,} for one texture")
+    if max(abs(x), abs(y)) > MAX_BOX_COORD:
+        raise RigError(f"{what}.box: position ({x}, {y}) is more than {MAX_BOX_COORD:,} px from the canvas")
+
+
+def _check_coords(arr: np.ndarray, what: str) -> None:
+    if not np.isfinite(arr).all():
+        raise RigError(f"{what}: non-finite number")
+    if arr.size and float(np.abs(arr).max()) > MAX_COORD:
+        raise RigError(f"{what}: coordinate {float(np.abs(arr).max()):g} is beyond +-{MAX_COORD:g} frame units")
+
+
 def validate(rig: Rig) -> None:
     """Check every structural invariant of a Rig; raise RigError naming the first broken one."""
-    if rig.canvas.width < 1 or rig.canvas.height < 1:
-        raise RigError(f"canvas: size {rig.canvas.width}x{rig.canvas.height} is not positive")
+    check_canvas(rig.canvas.width, rig.canvas.height)
     ids = set()
+    total = 0
     for i, l in enumerate(rig.layers):
         where = f"layers[{i}] ({l.id!r})"
         if l.id in ids:
@@ -180,7 +233,11 @@ def validate(rig: Rig) -> None:
             raise RigError(f"{where}.class: {l.cls!r} is not a taxonomy subclass")
         if l.texture.ndim != 3 or l.texture.shape[2] != 4:
             raise RigError(f"{where}.texture: expected an RGBA image, got shape {l.texture.shape}")
+        check_box(l.box, where)
         x, y, w, h = l.box
+        total += w * h
+        if total > MAX_TEXTURE_PIXELS_TOTAL:
+            raise RigError(f"{where}.texture: the textures add up to more than {MAX_TEXTURE_PIXELS_TOTAL:,} pixels")
         if (h, w) != l.texture.shape[:2]:
             raise RigError(
                 f"{where}.box: size {w}x{h} disagrees with the texture's "
@@ -192,8 +249,7 @@ def validate(rig: Rig) -> None:
         if m.triangles.size and (m.triangles.min() < 0 or m.triangles.max() >= m.vertex_count):
             raise RigError(f"{where}.mesh.triangles: index out of range 0..{m.vertex_count - 1}")
         for name, arr in (("vertices", m.vertices), ("uvs", m.uvs)):
-            if not np.isfinite(arr).all():
-                raise RigError(f"{where}.mesh.{name}: non-finite number")
+            _check_coords(arr, f"{where}.mesh.{name}")
         if not (0.0 <= l.opacity <= 1.0):
             raise RigError(f"{where}.opacity: {l.opacity} is outside [0, 1]")
     pids = set()
@@ -201,8 +257,10 @@ def validate(rig: Rig) -> None:
         if p.id in pids:
             raise RigError(f"parameters[{i}].id: duplicate parameter id {p.id!r}")
         pids.add(p.id)
-        if not (np.isfinite([p.min, p.default, p.max]).all() and p.min <= p.default <= p.max):
-            raise RigError(f"parameters[{i}] ({p.id!r}): need min <= default <= max, finite")
+        # keys are float32, so a range beyond float32 could never be keyed
+        bounds = np.array([p.min, p.default, p.max], np.float64)
+        if not (np.isfinite(bounds).all() and np.abs(bounds).max() <= F32_MAX and p.min <= p.default <= p.max):
+            raise RigError(f"parameters[{i}] ({p.id!r}): need min <= default <= max, finite float32 numbers")
         if p.min == p.max:
             raise RigError(f"parameters[{i}] ({p.id!r}): min equals max")
     seen = set()
@@ -225,8 +283,7 @@ def validate(rig: Rig) -> None:
                 f"{where}.offsets: shape {t.offsets.shape} disagrees with "
                 f"{t.keys.size} keys x {counts[t.layer]} vertices"
             )
-        if not np.isfinite(t.offsets).all():
-            raise RigError(f"{where}.offsets: non-finite number")
+        _check_coords(t.offsets, f"{where}.offsets")
         for name in ("opacity", "draw_order"):
             arr = getattr(t, name)
             if arr is not None and not np.isfinite(arr).all():
