@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from bunraku.errors import UserError
@@ -10,16 +11,20 @@ from bunraku.rig import Rig, load
 
 
 def parse_set(items: list[str] | None) -> dict[str, float]:
-    """``["ParamAngleX=30", ...]`` -> {"ParamAngleX": 30.0}."""
+    """``["ParamAngleX=30", ...]`` -> {"ParamAngleX": 30.0}. Every value is a finite
+    number (``nan``, ``inf`` and ``1e309`` are input errors, not values to clamp)."""
     out: dict[str, float] = {}
     for item in items or []:
         pid, sep, val = item.partition("=")
-        if not sep or not pid:
+        if not sep or not pid.strip():
             raise UserError(f"--set {item!r}: expected PARAM=VALUE, e.g. ParamAngleX=30")
         try:
-            out[pid.strip()] = float(val)
+            v = float(val)
         except ValueError:
             raise UserError(f"--set {item!r}: {val!r} is not a number") from None
+        if not math.isfinite(v):
+            raise UserError(f"--set {item!r}: {val!r} is not a finite number")
+        out[pid.strip()] = v
     return out
 
 

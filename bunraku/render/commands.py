@@ -8,9 +8,9 @@ from tqdm import tqdm
 
 from bunraku.cliutil import add_set_option, check_output, load_bundle, parse_set
 from bunraku.errors import UserError
-from bunraku.render.gl import Renderer
+from bunraku.render.gl import Renderer, check_render_size
 from bunraku.render.loop import loop_values, render_frames
-from bunraku.render.video import ANIM_FORMATS, write_animation, write_png
+from bunraku.render.video import ANIM_FORMATS, check_fps, write_animation, write_png
 from bunraku.rig.pose import Poser
 
 
@@ -37,13 +37,16 @@ def _render(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() != ".png":
         raise UserError(f"{out}: bunraku render writes .png (use bunraku loop for animations)")
+    # every argument is checked before the bundle is read
+    check_render_size(args.size)
+    values = parse_set(args.set)
+    background = parse_color(args.background)
     check_output(out, args.force)
     rig = load_bundle(args.bundle)
-    values = parse_set(args.set)
     Poser(rig).values(values)  # unknown ids fail before any work
     r = Renderer(rig, args.size)
     try:
-        img = r.render(values, parse_color(args.background))
+        img = r.render(values, background)
     finally:
         r.release()
     write_png(img, out)
@@ -57,11 +60,15 @@ def _loop(args) -> int:
         raise UserError(f"{out}: unsupported animation format {out.suffix!r} (use {', '.join(sorted(ANIM_FORMATS))})")
     if args.frames < 2:
         raise UserError(f"--frames {args.frames}: need at least 2")
+    # every argument is checked before the bundle is read or a frame rendered
+    check_fps(args.fps)
+    check_render_size(args.size)
+    base = parse_set(args.set)
+    bg = parse_color(args.background) or (255, 255, 255)
     check_output(out, args.force)
     rig = load_bundle(args.bundle)
-    vals = loop_values(rig, args.param, args.frames, parse_set(args.set))
+    vals = loop_values(rig, args.param, args.frames, base)
     frames = render_frames(rig, vals, args.size, progress=lambda it: tqdm(it, desc="render", unit="frame"))
-    bg = parse_color(args.background) or (255, 255, 255)
     write_animation(frames, out, fps=args.fps, background=bg)
     print(f"wrote {out} ({len(frames)} frames, {frames[0].shape[1]}x{frames[0].shape[0]})")
     return 0

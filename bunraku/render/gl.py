@@ -92,15 +92,27 @@ def _program() -> moderngl.Program:
     )
 
 
-def output_size(rig: Rig, size: int | None) -> tuple[int, int]:
-    """(width, height) in pixels of a render whose longest side is ``size`` (canvas if None)."""
-    w, h = rig.canvas.width, rig.canvas.height
-    if size is None:
-        return w, h
-    if size < 1 or size > MAX_SIDE:
+def check_render_size(size: int | None) -> None:
+    """Raise UserError unless ``size`` (``--size``: the longest side) is None or 1..MAX_SIDE."""
+    if size is not None and not 1 <= size <= MAX_SIDE:
         raise UserError(f"--size {size}: must be between 1 and {MAX_SIDE}")
+
+
+def output_size(rig: Rig, size: int | None) -> tuple[int, int]:
+    """(width, height) in pixels of a render whose longest side is ``size`` (canvas if None),
+    each between 1 and ``MAX_SIDE``; UserError otherwise. The canvas is a validated one
+    (integer sides, see ``rig.model.check_canvas``)."""
+    w, h = int(rig.canvas.width), int(rig.canvas.height)
+    if size is None:
+        if max(w, h) > MAX_SIDE:
+            raise UserError(
+                f"canvas {w}x{h}: larger than the renderer's {MAX_SIDE} px a side; "
+                f"pass --size N (at most {MAX_SIDE}) for a smaller render"
+            )
+        return w, h
+    check_render_size(size)
     s = size / max(w, h)
-    return max(1, round(w * s)), max(1, round(h * s))
+    return min(MAX_SIDE, max(1, round(w * s))), min(MAX_SIDE, max(1, round(h * s)))
 
 
 class Renderer:

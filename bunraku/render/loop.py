@@ -6,9 +6,13 @@ import math
 
 import numpy as np
 
-from bunraku.render.gl import Renderer
+from bunraku.errors import UserError
+from bunraku.render.gl import Renderer, output_size
 from bunraku.rig.model import Rig
 from bunraku.rig.pose import Poser, UnknownParameterError
+
+#: A loop keeps every frame in memory (RGBA, 4 bytes a pixel) until it is written.
+MAX_LOOP_BYTES = 4 << 30
 
 
 def loop_values(rig: Rig, param: str, frames: int = 24, base: dict[str, float] | None = None) -> list[dict[str, float]]:
@@ -30,7 +34,15 @@ def loop_values(rig: Rig, param: str, frames: int = 24, base: dict[str, float] |
 def render_frames(rig: Rig, values_list: list[dict[str, float]], size: int | None = None, progress=None,
                   background: tuple[int, int, int] | None = None) -> list[np.ndarray]:
     """Render every pose in ``values_list`` (``Renderer.render``: straight RGBA, opaque over
-    ``background`` when given); ``progress`` wraps the iterable (e.g. tqdm)."""
+    ``background`` when given); ``progress`` wraps the iterable (e.g. tqdm). UserError when
+    the frames would not fit in ``MAX_LOOP_BYTES``."""
+    w, h = output_size(rig, size)
+    need = len(values_list) * w * h * 4
+    if need > MAX_LOOP_BYTES:
+        raise UserError(
+            f"{len(values_list)} frames of {w}x{h} need {need / 2**30:.1f} GiB, above the limit of "
+            f"{MAX_LOOP_BYTES / 2**30:g} GiB: use fewer --frames or a smaller --size"
+        )
     r = Renderer(rig, size)
     try:
         it = progress(values_list) if progress else values_list

@@ -6,6 +6,7 @@ sibling file renamed into place). MP4 has no alpha: frames are put over ``backgr
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -17,6 +18,14 @@ from bunraku.errors import UserError
 
 STILL_FORMATS = {".png"}
 ANIM_FORMATS = {".gif", ".apng", ".webp", ".mp4", ".webm"}
+#: Frame rates: a frame lasts 1 ms to 10 s (APNG stores milliseconds in 16 bits).
+MIN_FPS, MAX_FPS = 0.1, 1000.0
+
+
+def check_fps(fps: float) -> None:
+    """Raise UserError unless ``fps`` is a finite rate between MIN_FPS and MAX_FPS."""
+    if not (math.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise UserError(f"--fps {fps:g}: must be between {MIN_FPS:g} and {MAX_FPS:g} frames per second")
 
 
 def _over(frame: np.ndarray, background: tuple[int, int, int]) -> np.ndarray:
@@ -52,6 +61,7 @@ def write_animation(frames: list[np.ndarray], path: str | Path, fps: float = 24.
         raise UserError(f"{path}: unsupported animation format {ext!r} (use {', '.join(sorted(ANIM_FORMATS))})")
     if not frames:
         raise UserError(f"{path}: no frames to write")
+    check_fps(fps)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _tmp_for(path)
     try:

@@ -38,7 +38,7 @@ def _info(args) -> int:
     rig = load_bundle(args.bundle)
     d = info_dict(rig, texture_paths(args.bundle))
     if args.json:
-        print(json.dumps(d, indent=1, ensure_ascii=False))
+        print(json.dumps(d, indent=1, ensure_ascii=False, allow_nan=False))
         return 0
     c = d["canvas"]
     nv = sum(l["vertex_count"] for l in d["layers"])
@@ -64,7 +64,7 @@ def _pose(args) -> int:
         px = rig.canvas.to_pixels(p.vertices[i])
         out.append({"id": l.id, "opacity": float(p.opacity[i]),
                     "vertices": np.round(px, 4).tolist()})
-    print(json.dumps({"layers": out}))
+    print(json.dumps({"layers": out}, allow_nan=False))
     return 0
 
 

@@ -8,6 +8,7 @@ from the layer's rest value. Everything that draws or measures a rig goes throug
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -25,6 +26,13 @@ class UnknownParameterError(UserError, KeyError):
 
     def __str__(self) -> str:
         return f"unknown parameter {self.pid!r} (the rig has: {', '.join(self.known) or 'none'})"
+
+
+class NonFiniteValueError(UserError, ValueError):
+    """A parameter value that is NaN or infinite: an input error, never clamped."""
+
+    def __init__(self, pid: str, value: float):
+        super().__init__(f"parameter {pid!r}: value {value!r} is not a finite number")
 
 
 @dataclass
@@ -113,12 +121,15 @@ class Poser:
             )
 
     def values(self, values: Mapping[str, float] | None = None) -> dict[str, float]:
-        """Complete a partial {parameter id: value} with defaults, checking every id."""
+        """Complete a partial {parameter id: value} with defaults, checking every id and
+        value (UnknownParameterError, NonFiniteValueError)."""
         out = {p.id: float(p.default) for p in self.rig.parameters}
         for pid, v in (values or {}).items():
             if pid not in self._params:
                 raise UnknownParameterError(pid, self.param_ids)
             out[pid] = float(v)
+            if not math.isfinite(out[pid]):
+                raise NonFiniteValueError(pid, out[pid])
         return out
 
     def __call__(self, values: Mapping[str, float] | None = None) -> Pose:
