@@ -98,6 +98,26 @@ def test_meta_depth_is_capped(bundle, capsys):
     fails(capsys, ["info", bundle], "meta: nested more than 64 levels deep")
 
 
+def test_scalar_top_level_fields_are_schema_errors(bundle, capsys):
+    edit(bundle, lambda d: d.update(tracks=5))
+    fails(capsys, ["info", bundle], "tracks: 5 is not of type 'array'")
+
+
+@pytest.mark.parametrize("where", ["name", "meta", "key"])
+def test_lone_surrogates_are_refused(bundle, capsys, where):
+    text = (bundle / "rig.json").read_text()
+    if where == "name":
+        text = text.replace('"name": "Back hair"', '"name": "Back \\ud800 hair"', 1)
+    elif where == "meta":
+        text = text.replace('"meta": {', '"meta": {"\\udfff": 1, ', 1)
+    else:
+        text = text.replace('"asset": {', '"\\ud800": 1, "asset": {', 1)
+    assert "ud" in text
+    (bundle / "rig.json").write_text(text)
+    for cmd in ("info", "pose"):
+        fails(capsys, [cmd, bundle, "--json"], "lone surrogate escape")
+
+
 # ------------------------------------------------------------------ integers as floats
 
 
@@ -273,21 +293,22 @@ def test_box_far_off_canvas_is_refused(bundle, capsys):
 
 
 @pytest.mark.parametrize(
-    "accessor,dtype", [("vertices", "uint32"), ("uvs", "uint32"), ("triangles", "float32")]
+    "accessor,dtype,want", [("vertices", "uint32", "float32"), ("uvs", "uint32", "float32"),
+                            ("triangles", "float32", "uint32")]
 )
-def test_swapped_dtypes_are_refused(bundle, capsys, accessor, dtype):
+def test_swapped_dtypes_are_refused(bundle, capsys, accessor, dtype, want):
     edit(bundle, lambda d: d["layers"][0]["mesh"][accessor].update(dtype=dtype))
-    fails(capsys, ["info", bundle], f"layers[0].mesh.{accessor}: dtype {dtype!r}")
+    fails(capsys, ["info", bundle], f"layers[0].mesh.{accessor}.dtype: {want!r} was expected")
 
 
 def test_swapped_offsets_dtype_is_refused(bundle, capsys):
     edit(bundle, lambda d: d["tracks"][0]["offsets"].update(dtype="uint32"))
-    fails(capsys, ["pose", bundle], "tracks[0].offsets: dtype 'uint32'")
+    fails(capsys, ["pose", bundle], "tracks[0].offsets.dtype: 'float32' was expected")
 
 
 def test_misaligned_byte_offset_is_refused(bundle, capsys):
     edit(bundle, lambda d: d["layers"][0]["mesh"]["vertices"].update(byte_offset=4))
-    fails(capsys, ["info", bundle], "layers[0].mesh.vertices: byte_offset 4 is not a multiple of 8")
+    fails(capsys, ["info", bundle], "layers[0].mesh.vertices.byte_offset: 4 is not a multiple of 8")
 
 
 # ------------------------------------------------------------------ canvas size
@@ -297,7 +318,13 @@ def test_misaligned_byte_offset_is_refused(bundle, capsys):
 @pytest.mark.parametrize("cmd", ["info", "pose"])
 def test_canvas_too_large(bundle, capsys, width, cmd):
     edit(bundle, lambda d: d["canvas"].update(width=width))
-    fails(capsys, [cmd, bundle], "canvas: size")
+    fails(capsys, [cmd, bundle], "canvas.width: ")
+
+
+def test_canvas_area_is_capped(bundle, capsys):
+    # each side within the limit, the area not
+    edit(bundle, lambda d: d["canvas"].update(width=30000, height=30000))
+    fails(capsys, ["info", bundle], "canvas: size 30000x30000 is above the limit")
 
 
 def test_render_of_a_big_canvas_needs_size(bundle, tmp_path, capsys):
@@ -327,16 +354,35 @@ def test_huge_vertex_is_refused(bundle, capsys):
     fails(capsys, ["info", bundle], "layers[1] ('")
 
 
+def _with_number(b: Path, put, text: str) -> None:
+    """Write rig.json with the number ``text`` verbatim where ``put`` puts a marker."""
+    doc = doc_of(b)
+    put(doc, 0.123456789)
+    (b / "rig.json").write_text(json.dumps(doc).replace("0.123456789", text, 1))
+
+
 @pytest.mark.parametrize("field", ["keys", "draw_order"])
-@pytest.mark.parametrize("value", ["1e309", "-1e39"])
-def test_keys_beyond_float32_are_refused(bundle, capsys, field, value):
-    doc = doc_of(bundle)
-    t = doc["tracks"][0]
-    t[field] = [0.123456789] * len(t["keys"])  # a marker to replace by text
-    text = json.dumps(doc).replace("0.123456789", value, 1)
-    (bundle / "rig.json").write_text(text)
+def test_keys_beyond_float32_are_refused(bundle, capsys, field):
+    _with_number(bundle, lambda d, m: d["tracks"][0].update({field: [m] * len(d["tracks"][0]["keys"])}), "-1e39")
     line = fails(capsys, ["info", bundle], f"tracks[0].{field}[0]: ")
     assert line.endswith("is not a finite float32 number")
+
+
+@pytest.mark.parametrize("where", ["keys", "meta", "parameter"])
+def test_numbers_overflowing_to_inf_are_refused(bundle, capsys, where):
+    put = {
+        "keys": lambda d, m: d["tracks"][0]["keys"].__setitem__(0, m),
+        "meta": lambda d, m: d.update(meta={"x": m}),
+        "parameter": lambda d, m: d["parameters"][0].update(max=m),
+    }[where]
+    _with_number(bundle, put, "1e309")
+    fails(capsys, ["info", bundle, "--json"], "invalid JSON (number 1e309 is out of range)")
+
+
+def test_huge_integer_messages_stay_short(bundle, capsys):
+    _with_number(bundle, lambda d, m: d["layers"][0]["mesh"]["vertices"].update(byte_offset=m), "8" * 4000)
+    line = fails(capsys, ["info", bundle], "layers[0].mesh.vertices: reaches byte")
+    assert len(line) < 600
 
 
 def test_parameter_range_beyond_float32_is_refused(bundle, capsys):

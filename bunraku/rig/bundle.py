@@ -48,7 +48,6 @@ MAX_DEPTH = 64
 _MAX_PATH = 1024  # characters in a bundle-relative path
 _MAX_NAME = 255  # bytes in one path component (the usual file-system limit)
 _MAX_MESSAGE = 300  # characters of an error message (schema messages quote the input)
-_ACCESSOR_DTYPES = {"vertices": "float32", "uvs": "float32", "triangles": "uint32", "offsets": "float32"}
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
@@ -211,19 +210,16 @@ def _reason(e: BaseException) -> str:
 
 
 def _safe_member(root: Path, rel: str, what: str) -> Path:
-    """The real path of bundle member ``rel``, named ``what`` in errors. Raises BundleError
-    for a path that is malformed (NUL, not UTF-8, too long), leaves the bundle (absolute,
+    """The real path of bundle member ``rel`` (valid Unicode: ``load`` checked all text),
+    named ``what`` in errors. Raises BundleError for a path that is malformed (NUL, too
+    long), leaves the bundle (absolute,
     ``..``, backslashes, ``~``, a symlink out) or cannot be resolved (a symlink loop)."""
     src = root / RIG_JSON
     if "\0" in rel:
         raise BundleError(src, f"{what}: path contains a NUL byte")
-    try:
-        names = [len(part.encode("utf-8")) for part in PurePosixPath(rel).parts]
-    except UnicodeEncodeError:  # a lone surrogate from a JSON \ud800 escape
-        raise BundleError(src, f"{what}: path is not valid UTF-8 text") from None
-    if len(rel) > _MAX_PATH or max(names, default=0) > _MAX_NAME:
-        raise BundleError(src, f"{what}: path is too long ({len(rel):,} characters)")
     p = PurePosixPath(rel)
+    if len(rel) > _MAX_PATH or max((len(part.encode()) for part in p.parts), default=0) > _MAX_NAME:
+        raise BundleError(src, f"{what}: path is too long ({len(rel):,} characters)")
     if p.is_absolute() or ".." in p.parts or "\\" in rel or rel.startswith("~"):
         raise BundleError(src, f"{what}: path {rel!r} leaves the bundle")
     try:
@@ -264,7 +260,7 @@ def _read_doc(root: Path) -> dict:
             raise BundleError(src, f"is {size:,} bytes, above the limit of {MAX_RIG_JSON_BYTES:,}")
         raw = f.read(MAX_RIG_JSON_BYTES + 1)
     try:
-        doc = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
+        doc = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant, parse_float=_finite_float)
     except RecursionError:
         raise BundleError(src, f"nested too deeply (the limit is {MAX_DEPTH} levels)") from None
     except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
@@ -274,18 +270,38 @@ def _read_doc(root: Path) -> dict:
     return doc
 
 
-def _too_deep(doc: dict, limit: int) -> str | None:
-    """The first top-level field of ``doc`` holding containers nested more than ``limit``
-    deep (the field's own value is level 1), or None. Iterative: a recursive walk is what
-    this guards against."""
+def _encodable(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _tree_problem(doc: dict, limit: int) -> str | None:
+    """What makes ``doc`` unsafe to walk or print, named by its top-level field: containers
+    nested more than ``limit`` deep (the field's own value is level 1), or text no UTF-8
+    output can hold (a lone surrogate escape such as ``\\ud800``). None when it is fine.
+    Iterative: a recursive walk is what this guards against."""
+    surrogate = "text holds a lone surrogate escape (not valid Unicode)"
     for key, value in doc.items():
+        if not _encodable(key):
+            return f"(top level): {surrogate}"
+        field = _clip(key, 40)
         stack = [(value, 1)]
         while stack:
             v, depth = stack.pop()
+            if isinstance(v, str) and not _encodable(v):
+                return f"{field}: {surrogate}"
+            if not isinstance(v, (dict, list)):
+                continue
             if depth > limit:
-                return key
-            children = v.values() if isinstance(v, dict) else v
-            stack.extend((c, depth + 1) for c in children if isinstance(c, (dict, list)))
+                return f"{field}: nested more than {limit} levels deep"
+            for c in [*v.keys(), *v.values()] if isinstance(v, dict) else v:
+                if isinstance(c, (dict, list)):
+                    stack.append((c, depth + 1))
+                elif isinstance(c, str) and not _encodable(c):
+                    return f"{field}: {surrogate}"
     return None
 
 
@@ -329,22 +345,17 @@ def _accessors(doc: dict, src: Path) -> list[tuple[str, dict, tuple[int, ...]]]:
 
 
 def _check_layout(accessors, byte_length: int, src: Path) -> None:
-    """Every accessor has its field's dtype, the counts' shape and the writer's alignment,
-    lies inside the buffer, and overlaps no other (so their arrays together never exceed
-    the buffer: nothing is allocated from a declared number before this holds)."""
+    """Every accessor (its dtype and alignment already held by the schema) has the counts'
+    shape, lies inside the buffer, and overlaps no other (so their arrays together never
+    exceed the buffer: nothing is allocated from a declared number before this holds)."""
     spans = []
     for what, acc, shape in accessors:
-        want = _ACCESSOR_DTYPES[what.rsplit(".", 1)[1]]
-        if acc["dtype"] != want:
-            raise BundleError(src, f"{what}: dtype {acc['dtype']!r}, expected {want!r}")
         if tuple(acc["shape"]) != shape:
-            raise BundleError(src, f"{what}: shape {acc['shape']} disagrees with the counts {list(shape)}")
+            raise BundleError(src, _clip(f"{what}: shape {acc['shape']} disagrees with the counts {list(shape)}"))
         start = acc["byte_offset"]
-        if start % _ALIGN:
-            raise BundleError(src, f"{what}: byte_offset {start} is not a multiple of {_ALIGN}")
-        end = start + math.prod(shape) * _DTYPES[want].itemsize
+        end = start + math.prod(shape) * _DTYPES[acc["dtype"]].itemsize
         if end > byte_length:
-            raise BundleError(src, f"{what}: reaches byte {end} past the buffer's {byte_length} bytes")
+            raise BundleError(src, _clip(f"{what}: reaches byte {end} past the buffer's {byte_length} bytes"))
         if end > start:
             spans.append((start, end, what))
     spans.sort(key=lambda s: s[:2])
@@ -412,7 +423,7 @@ def _check_boxes(doc: dict, src: Path) -> None:
         try:
             check_box(d["box"], f"layers[{i}]")
         except RigError as e:
-            raise BundleError(src, str(e)) from None
+            raise BundleError(src, _clip(str(e))) from None
         total += d["box"][2] * d["box"][3]
         if total > MAX_TEXTURE_PIXELS_TOTAL:
             raise BundleError(
@@ -441,9 +452,9 @@ def load(path: Path | str) -> Rig:
             src, f"asset.version: schema version {_clip(repr(asset.get('version')), 40)} is not supported "
             f"(this is {FORMAT_VERSION})"
         )
-    deep = _too_deep(doc, MAX_DEPTH)
-    if deep is not None:
-        raise BundleError(src, f"{_clip(deep, 40)}: nested more than {MAX_DEPTH} levels deep")
+    problem = _tree_problem(doc, MAX_DEPTH)
+    if problem is not None:
+        raise BundleError(src, problem)
     err = jsonschema.exceptions.best_match(jsonschema.Draft202012Validator(schema()).iter_errors(doc))
     if err is not None:
         raise BundleError(src, _clip(f"{_field(err.absolute_path)}: {err.message}"))
@@ -451,7 +462,7 @@ def load(path: Path | str) -> Rig:
     try:
         check_canvas(doc["canvas"]["width"], doc["canvas"]["height"])
     except RigError as e:
-        raise BundleError(src, str(e)) from None
+        raise BundleError(src, _clip(str(e))) from None
     _check_boxes(doc, src)
     accessors = _accessors(doc, src)
 
@@ -528,3 +539,12 @@ def texture_paths(path: Path | str) -> list[str]:
 
 def _reject_constant(name: str):
     raise ValueError(f"non-finite number {name}")
+
+
+def _finite_float(text: str) -> float:
+    # 1e309 would parse as inf: refused here, so no NaN or Infinity reaches a rig or the
+    # JSON that info/pose print
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError(f"number {_clip(text, 40)} is out of range")
+    return v
