@@ -387,7 +387,17 @@ def test_huge_integer_messages_stay_short(bundle, capsys):
 
 def test_parameter_range_beyond_float32_is_refused(bundle, capsys):
     edit(bundle, lambda d: d["parameters"][0].update(min=-1e308, max=1e308))
-    fails(capsys, ["info", bundle], "parameters[0] ('ParamAngleX')")
+    fails(capsys, ["info", bundle], "parameters[0].min: -1e+308 is not a finite float32 number")
+
+
+@pytest.mark.parametrize("where", ["keys", "parameter"])
+def test_integers_too_large_for_a_float_are_refused(bundle, capsys, where):
+    put = {
+        "keys": lambda d, m: d["tracks"][0]["keys"].__setitem__(0, m),
+        "parameter": lambda d, m: d["parameters"][0].update(max=m),
+    }[where]
+    _with_number(bundle, put, "9" * 400)
+    fails(capsys, ["info", bundle], "is not a finite float32 number")
 
 
 # ------------------------------------------------------------------ parameter values

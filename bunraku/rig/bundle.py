@@ -407,12 +407,16 @@ def _read_png(root: Path, rel: str, where: str, box: list[int]) -> np.ndarray:
         raise BundleError(f, str(e)) from None
 
 
+def _f32(v: int | float, what: str, src: Path) -> float:
+    """A JSON number (finite: see ``_finite_float``) as a float that is finite in float32
+    too (``1e39`` is not; an integer of 400 digits is not even a float)."""
+    if not abs(v) <= F32_MAX:  # exact for ints of any size
+        raise BundleError(src, f"{what}: {_clip(repr(v), 40)} is not a finite float32 number")
+    return float(v)
+
+
 def _float32s(values: list, what: str, src: Path) -> np.ndarray:
-    """``values`` as float32, refusing any that is not finite there (``1e39`` overflows)."""
-    for j, v in enumerate(values):
-        if not (math.isfinite(v) and abs(v) <= F32_MAX):
-            raise BundleError(src, f"{what}[{j}]: {v!r} is not a finite float32 number")
-    return np.array(values, np.float32)
+    return np.array([_f32(v, f"{what}[{j}]", src) for j, v in enumerate(values)], np.float32)
 
 
 def _check_boxes(doc: dict, src: Path) -> None:
@@ -518,8 +522,10 @@ def load(path: Path | str) -> Rig:
         canvas=Canvas(doc["canvas"]["width"], doc["canvas"]["height"]),
         layers=layers,
         parameters=[
-            Parameter(p["id"], float(p["min"]), float(p["default"]), float(p["max"]), p.get("name", ""))
-            for p in doc["parameters"]
+            Parameter(
+                p["id"], *(_f32(p[k], f"parameters[{i}].{k}", src) for k in ("min", "default", "max")), p.get("name", "")
+            )
+            for i, p in enumerate(doc["parameters"])
         ],
         tracks=tracks,
         meta=doc.get("meta", {}),
