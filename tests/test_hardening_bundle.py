@@ -3,6 +3,7 @@
 CLI, and must end in exit 2 with one line on stderr, never a traceback or a wrong success.
 """
 
+import inspect
 import json
 import math
 import os
@@ -20,8 +21,11 @@ from PIL import Image
 
 from bunraku.cli import main
 from bunraku.errors import UserError
-from bunraku.example import example_bundle_path
-from bunraku.rig import load, pose
+from bunraku.example import build_example_rig, example_bundle_path
+from bunraku.images import check_size
+from bunraku.rig import load, pose, save
+from bunraku.rig.bundle import schema
+from bunraku.rig.model import MAX_CANVAS_SIDE
 
 PY = sys.executable
 REPO = Path(__file__).resolve().parents[1]
@@ -268,6 +272,16 @@ def test_texture_not_a_png(bundle, capsys):
     fails(capsys, ["info", bundle], "layers[0].texture: not a PNG file")
 
 
+@pytest.mark.skipif("min_side" not in inspect.signature(check_size).parameters,
+                    reason="needs images.check_size(min_side), on main since 543542e")
+def test_one_pixel_wide_texture_still_loads(tmp_path):
+    rig = build_example_rig()
+    rig.layers[0].texture = np.full((5, 1, 4), 200, np.uint8)
+    rig.layers[0].box = (10, 10, 1, 5)
+    back = load(save(rig, tmp_path / "x.bunraku"))
+    assert np.array_equal(back.layers[0].texture, rig.layers[0].texture)
+
+
 def test_texture_bomb_beyond_its_box_is_never_decoded(bundle, capsys):
     # a PNG whose header claims 8000x8000 (under Pillow's own bomb limit): refused from
     # its header, since the box says otherwise, before any pixel is decoded
@@ -319,6 +333,11 @@ def test_misaligned_byte_offset_is_refused(bundle, capsys):
 def test_canvas_too_large(bundle, capsys, width, cmd):
     edit(bundle, lambda d: d["canvas"].update(width=width))
     fails(capsys, [cmd, bundle], "canvas.width: ")
+
+
+def test_schema_and_validator_share_the_canvas_limit():
+    canvas = schema()["properties"]["canvas"]["properties"]
+    assert canvas["width"]["maximum"] == canvas["height"]["maximum"] == MAX_CANVAS_SIDE
 
 
 def test_canvas_area_is_capped(bundle, capsys):
