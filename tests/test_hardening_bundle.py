@@ -398,6 +398,17 @@ def test_numbers_overflowing_to_inf_are_refused(bundle, capsys, where):
     fails(capsys, ["info", bundle, "--json"], "invalid JSON (number 1e309 is out of range)")
 
 
+def test_long_ids_keep_messages_short(bundle, capsys):
+    def long_id(d):
+        for t in d["tracks"]:
+            t["layer"] = "x" * 100_000 if t["layer"] == "hair_back" else t["layer"]
+        d["layers"][0].update(id="x" * 100_000, **{"class": "hair/everything"})
+
+    edit(bundle, long_id)
+    line = fails(capsys, ["info", bundle], "'hair/everything' is not a taxonomy subclass")
+    assert len(line) < 600
+
+
 def test_huge_integer_messages_stay_short(bundle, capsys):
     _with_number(bundle, lambda d, m: d["layers"][0]["mesh"]["vertices"].update(byte_offset=m), "8" * 4000)
     line = fails(capsys, ["info", bundle], "layers[0].mesh.vertices: reaches byte")

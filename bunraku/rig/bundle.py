@@ -212,8 +212,8 @@ def _reason(e: BaseException) -> str:
 def _safe_member(root: Path, rel: str, what: str) -> Path:
     """The real path of bundle member ``rel`` (valid Unicode: ``load`` checked all text),
     named ``what`` in errors. Raises BundleError for a path that is malformed (NUL, too
-    long), leaves the bundle (absolute,
-    ``..``, backslashes, ``~``, a symlink out) or cannot be resolved (a symlink loop)."""
+    long), leaves the bundle (absolute, ``..``, backslashes, ``~``, a symlink out) or
+    cannot be resolved (a symlink loop)."""
     src = root / RIG_JSON
     if "\0" in rel:
         raise BundleError(src, f"{what}: path contains a NUL byte")
@@ -533,7 +533,7 @@ def load(path: Path | str) -> Rig:
     try:
         validate(rig)
     except RigError as e:
-        raise BundleError(src, str(e)) from None
+        raise BundleError(src, _clip(str(e))) from None  # messages quote ids of any length
     return rig
 
 

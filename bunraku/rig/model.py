@@ -183,6 +183,12 @@ class RigError(ValueError):
     """A Rig that breaks an invariant; the message names the field."""
 
 
+def _quote(text: str) -> str:
+    """``repr(text)``, shortened: error messages stay one short line for ids of any length."""
+    r = repr(text)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
 def _is_int(v) -> bool:
     return isinstance(v, Integral) and not isinstance(v, bool)
 
@@ -190,7 +196,7 @@ def _is_int(v) -> bool:
 def check_canvas(width, height) -> None:
     """Raise RigError unless the canvas is integer-sized, positive and within the limits."""
     if not (_is_int(width) and _is_int(height)):
-        raise RigError(f"canvas: size {width!r}x{height!r} is not a pair of integers")
+        raise RigError(f"canvas: size {_quote(width)}x{_quote(height)} is not a pair of integers")
     if width < 1 or height < 1:
         raise RigError(f"canvas: size {width}x{height} is not positive")
     if max(width, height) > MAX_CANVAS_SIDE or width * height > MAX_CANVAS_PIXELS:
@@ -225,12 +231,12 @@ def validate(rig: Rig) -> None:
     ids = set()
     total = 0
     for i, l in enumerate(rig.layers):
-        where = f"layers[{i}] ({l.id!r})"
+        where = f"layers[{i}] ({_quote(l.id)})"
         if l.id in ids:
             raise RigError(f"{where}.id: duplicate layer id")
         ids.add(l.id)
         if l.cls not in SUBCLASSES:
-            raise RigError(f"{where}.class: {l.cls!r} is not a taxonomy subclass")
+            raise RigError(f"{where}.class: {_quote(l.cls)} is not a taxonomy subclass")
         if l.texture.ndim != 3 or l.texture.shape[2] != 4:
             raise RigError(f"{where}.texture: expected an RGBA image, got shape {l.texture.shape}")
         check_box(l.box, where)
@@ -255,18 +261,18 @@ def validate(rig: Rig) -> None:
     pids = set()
     for i, p in enumerate(rig.parameters):
         if p.id in pids:
-            raise RigError(f"parameters[{i}].id: duplicate parameter id {p.id!r}")
+            raise RigError(f"parameters[{i}].id: duplicate parameter id {_quote(p.id)}")
         pids.add(p.id)
         # keys are float32, so a range beyond float32 could never be keyed
         bounds = np.array([p.min, p.default, p.max], np.float64)
         if not (np.isfinite(bounds).all() and np.abs(bounds).max() <= F32_MAX and p.min <= p.default <= p.max):
-            raise RigError(f"parameters[{i}] ({p.id!r}): need min <= default <= max, finite float32 numbers")
+            raise RigError(f"parameters[{i}] ({_quote(p.id)}): need min <= default <= max, finite float32 numbers")
         if p.min == p.max:
-            raise RigError(f"parameters[{i}] ({p.id!r}): min equals max")
+            raise RigError(f"parameters[{i}] ({_quote(p.id)}): min equals max")
     seen = set()
     counts = {l.id: l.mesh.vertex_count for l in rig.layers}
     for i, t in enumerate(rig.tracks):
-        where = f"tracks[{i}] ({t.layer!r}, {t.parameter!r})"
+        where = f"tracks[{i}] ({_quote(t.layer)}, {_quote(t.parameter)})"
         if t.layer not in counts:
             raise RigError(f"{where}.layer: no such layer")
         if t.parameter not in pids:
