@@ -200,6 +200,32 @@ def test_sparse_huge_buffer_is_refused_without_reading_it(bundle):
     assert "rig.bin: the buffer is 8,589,934,592 bytes, above the limit" in r.stderr
 
 
+def test_vertex_total_is_capped_before_reading(bundle, capsys):
+    # 11 million vertices fit a sparse 256 MiB buffer, but pose would print them all
+    n = 11_000_000
+
+    def many(d):
+        m = d["layers"][0]["mesh"]
+        m["vertex_count"] = n
+        m["vertices"]["shape"] = m["uvs"]["shape"] = [n, 2]
+
+    edit(bundle, many)
+    fails(capsys, ["pose", bundle], "layers: 11,001,432 vertices and 2,218 triangles in all, above the limit")
+
+
+def test_rig_without_triangles_renders_transparent(bundle, tmp_path, capsys):
+    def no_triangles(d):
+        for l in d["layers"]:
+            l["mesh"]["triangle_count"] = 0
+            l["mesh"]["triangles"]["shape"] = [0, 3]
+
+    edit(bundle, no_triangles)
+    png = tmp_path / "x.png"
+    assert main(["render", str(bundle), "-o", str(png), "--size", "32"]) == 0
+    with Image.open(png) as im:
+        assert im.size == (24, 32) and not np.asarray(im)[..., 3].any()
+
+
 def test_buffer_accessors_must_fit_declared_length(bundle, capsys):
     # one accessor ending past the real file: refused before any read
     def past(d):

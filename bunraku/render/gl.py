@@ -137,10 +137,13 @@ class Renderer:
             counts = [l.mesh.vertex_count for l in rig.layers]
             starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
             self._pos = ctx.buffer(reserve=max(int(starts[-1]), 1) * 8)
-            uvs = np.concatenate([l.mesh.uvs for l in rig.layers] or [np.zeros((1, 2))]).astype("f4")
-            self._uv = ctx.buffer(uvs.tobytes())
+            # GL buffers cannot be empty: a rig with no vertices or no triangles gets one
+            # placeholder entry, never drawn (layers without triangles are skipped)
+            uvs = np.concatenate([l.mesh.uvs for l in rig.layers] + [np.zeros((0, 2))]).astype("f4")
+            self._uv = ctx.buffer((uvs if uvs.size else np.zeros((1, 2), "f4")).tobytes())
             idx = [l.mesh.triangles.astype(np.int64) + starts[i] for i, l in enumerate(rig.layers)]
-            self._ibo = ctx.buffer(np.concatenate(idx or [np.zeros((1, 3))]).astype("u4").tobytes())
+            tris = np.concatenate(idx + [np.zeros((0, 3), np.int64)]).astype("u4")
+            self._ibo = ctx.buffer((tris if tris.size else np.zeros((1, 3), "u4")).tobytes())
             self._vao = ctx.vertex_array(prog, [(self._pos, "2f", "a_pos"), (self._uv, "2f", "a_uv")],
                                          self._ibo, index_element_size=4)
             self._layers = []

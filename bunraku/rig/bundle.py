@@ -28,7 +28,7 @@ from bunraku.errors import UserError
 from bunraku.images import read_rgba
 from bunraku.rig.model import (
     F32_MAX, MAX_TEXTURE_PIXELS_TOTAL, Canvas, Layer, Mesh, Parameter, Rig, RigError, Track, check_box,
-    check_canvas, validate,
+    check_canvas, check_totals, validate,
 )
 
 FORMAT_VERSION = 1
@@ -419,9 +419,15 @@ def _float32s(values: list, what: str, src: Path) -> np.ndarray:
     return np.array([_f32(v, f"{what}[{j}]", src) for j, v in enumerate(values)], np.float32)
 
 
-def _check_boxes(doc: dict, src: Path) -> None:
-    """Every box within bounds, and all textures together within the limit: checked before
-    the first texture is opened, so the declared sizes cost nothing."""
+def _check_sizes(doc: dict, src: Path) -> None:
+    """Every box within bounds, all textures together and all vertex and triangle counts
+    together within the limits: checked before anything is opened, so declared sizes cost
+    nothing."""
+    m = [d["mesh"] for d in doc["layers"]]
+    try:
+        check_totals(sum(x["vertex_count"] for x in m), sum(x["triangle_count"] for x in m))
+    except RigError as e:
+        raise BundleError(src, str(e)) from None
     total = 0
     for i, d in enumerate(doc["layers"]):
         try:
@@ -467,7 +473,7 @@ def load(path: Path | str) -> Rig:
         check_canvas(doc["canvas"]["width"], doc["canvas"]["height"])
     except RigError as e:
         raise BundleError(src, _clip(str(e))) from None
-    _check_boxes(doc, src)
+    _check_sizes(doc, src)
     accessors = _accessors(doc, src)
 
     bpath = _safe_member(root, doc["buffer"]["uri"], "buffer.uri")

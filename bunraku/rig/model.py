@@ -27,6 +27,10 @@ MAX_CANVAS_PIXELS = 16384 * 16384
 #: All layer textures together (RGBA, 4 bytes a pixel: 512 MiB); one texture is at most
 #: ``MAX_PIXELS``, the tool's one image limit.
 MAX_TEXTURE_PIXELS_TOTAL = 8 * MAX_PIXELS
+#: Vertices and triangles of all layers together (real rigs hold about 10,000 vertices;
+#: ``pose`` prints every vertex, and the runtime holds several float64 copies of them).
+MAX_VERTICES = 1 << 21
+MAX_TRIANGLES = 1 << 22
 #: A layer box's corner lies within this many pixels of the canvas origin (int32-safe
 #: for every exporter, far beyond any real layer).
 MAX_BOX_COORD = 1 << 24
@@ -218,6 +222,15 @@ def check_box(box, what: str) -> None:
         raise RigError(f"{what}.box: position ({x}, {y}) is more than {MAX_BOX_COORD:,} px from the canvas")
 
 
+def check_totals(vertices: int, triangles: int) -> None:
+    """Raise RigError when a rig's vertex or triangle total is above the limit."""
+    if vertices > MAX_VERTICES or triangles > MAX_TRIANGLES:
+        raise RigError(
+            f"layers: {vertices:,} vertices and {triangles:,} triangles in all, above the limit of "
+            f"{MAX_VERTICES:,} and {MAX_TRIANGLES:,}"
+        )
+
+
 def _check_coords(arr: np.ndarray, what: str) -> None:
     if not np.isfinite(arr).all():
         raise RigError(f"{what}: non-finite number")
@@ -258,6 +271,7 @@ def validate(rig: Rig) -> None:
             _check_coords(arr, f"{where}.mesh.{name}")
         if not (0.0 <= l.opacity <= 1.0):
             raise RigError(f"{where}.opacity: {l.opacity} is outside [0, 1]")
+    check_totals(sum(l.mesh.vertex_count for l in rig.layers), sum(l.mesh.triangle_count for l in rig.layers))
     pids = set()
     for i, p in enumerate(rig.parameters):
         if p.id in pids:

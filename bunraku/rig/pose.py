@@ -99,7 +99,7 @@ class Poser:
             for t in tracks:
                 li = index[t.layer]
                 vidx.append(np.arange(self._starts[li], self._starts[li + 1]))
-                offs.append(t.offsets.astype(np.float64))
+                offs.append(t.offsets)
                 if t.opacity is not None:
                     ol.append(li)
                     op.append(t.opacity.astype(np.float64) - self._rest_opacity[li])
@@ -112,7 +112,8 @@ class Poser:
                     pid,
                     keys,
                     np.concatenate(vidx),
-                    np.concatenate(offs, axis=1) if offs else np.zeros((k, 0, 2)),
+                    # joined in float32, then widened once: one float64 copy, not two
+                    np.concatenate(offs, axis=1).astype(np.float64) if offs else np.zeros((k, 0, 2)),
                     np.array(ol, np.int64),
                     np.stack(op, axis=1) if op else np.zeros((k, 0)),
                     np.array(dl, np.int64),
