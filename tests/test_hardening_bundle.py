@@ -25,7 +25,6 @@ from bunraku.example import build_example_rig, example_bundle_path
 from bunraku.images import check_size
 from bunraku.rig import load, pose, save
 from bunraku.rig.bundle import schema
-from bunraku.rig.model import MAX_CANVAS_SIDE
 
 PY = sys.executable
 REPO = Path(__file__).resolve().parents[1]
@@ -362,6 +361,8 @@ def test_canvas_too_large(bundle, capsys, width, cmd):
 
 
 def test_schema_and_validator_share_the_canvas_limit():
+    from bunraku.rig.model import MAX_CANVAS_SIDE
+
     canvas = schema()["properties"]["canvas"]["properties"]
     assert canvas["width"]["maximum"] == canvas["height"]["maximum"] == MAX_CANVAS_SIDE
 
