@@ -100,8 +100,9 @@ def check_render_size(size: int | None) -> None:
 
 def output_size(rig: Rig, size: int | None) -> tuple[int, int]:
     """(width, height) in pixels of a render whose longest side is ``size`` (canvas if None),
-    each between 1 and ``MAX_SIDE``; UserError otherwise. The canvas is a validated one
-    (integer sides, see ``rig.model.check_canvas``)."""
+    each between 1 and ``MAX_SIDE``: UserError for a ``size`` out of range or a canvas
+    larger than that without one. The canvas is a validated one (integer sides, see
+    ``rig.model.check_canvas``)."""
     w, h = int(rig.canvas.width), int(rig.canvas.height)
     if size is None:
         if max(w, h) > MAX_SIDE:
@@ -112,7 +113,7 @@ def output_size(rig: Rig, size: int | None) -> tuple[int, int]:
         return w, h
     check_render_size(size)
     s = size / max(w, h)
-    return min(MAX_SIDE, max(1, round(w * s))), min(MAX_SIDE, max(1, round(h * s)))
+    return max(1, round(w * s)), max(1, round(h * s))
 
 
 class Renderer:

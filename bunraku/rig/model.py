@@ -187,9 +187,9 @@ class RigError(ValueError):
     """A Rig that breaks an invariant; the message names the field."""
 
 
-def _quote(text: str) -> str:
-    """``repr(text)``, shortened: error messages stay one short line for ids of any length."""
-    r = repr(text)
+def _quote(value: object) -> str:
+    """``repr(value)``, shortened: error messages stay one short line for ids of any length."""
+    r = repr(value)
     return r if len(r) <= 60 else r[:57] + "..."
 
 
@@ -256,7 +256,7 @@ def validate(rig: Rig) -> None:
         x, y, w, h = l.box
         total += w * h
         if total > MAX_TEXTURE_PIXELS_TOTAL:
-            raise RigError(f"{where}.texture: the textures add up to more than {MAX_TEXTURE_PIXELS_TOTAL:,} pixels")
+            raise RigError(f"{where}.texture: the layer textures add up to more than {MAX_TEXTURE_PIXELS_TOTAL:,} pixels")
         if (h, w) != l.texture.shape[:2]:
             raise RigError(
                 f"{where}.box: size {w}x{h} disagrees with the texture's "
