@@ -161,10 +161,11 @@ def test_huge_counts_are_refused(bundle, capsys, count):
         m["uvs"]["shape"] = [count, 2]
 
     edit(bundle, huge)
-    fails(capsys, ["info", bundle], "layers[0].mesh.vertices: reaches byte")
+    fails(capsys, ["info", bundle], "vertices and 2,218 triangles in all, above the limit")
 
 
 def test_huge_byte_offset_is_refused(bundle, capsys):
+    # the extent arithmetic is in Python ints: 2**63 + n does not wrap around
     edit(bundle, lambda d: d["layers"][0]["mesh"]["vertices"].update(byte_offset=2**63))
     fails(capsys, ["info", bundle], "layers[0].mesh.vertices: reaches byte")
 
