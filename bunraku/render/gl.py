@@ -92,13 +92,26 @@ def _program() -> moderngl.Program:
     )
 
 
-def output_size(rig: Rig, size: int | None) -> tuple[int, int]:
-    """(width, height) in pixels of a render whose longest side is ``size`` (canvas if None)."""
-    w, h = rig.canvas.width, rig.canvas.height
-    if size is None:
-        return w, h
-    if size < 1 or size > MAX_SIDE:
+def check_render_size(size: int | None) -> None:
+    """Raise UserError unless ``size`` (``--size``: the longest side) is None or 1..MAX_SIDE."""
+    if size is not None and not 1 <= size <= MAX_SIDE:
         raise UserError(f"--size {size}: must be between 1 and {MAX_SIDE}")
+
+
+def output_size(rig: Rig, size: int | None) -> tuple[int, int]:
+    """(width, height) in pixels of a render whose longest side is ``size`` (canvas if None),
+    each between 1 and ``MAX_SIDE``: UserError for a ``size`` out of range or a canvas
+    larger than that without one. The canvas is a validated one (integer sides, see
+    ``rig.model.check_canvas``)."""
+    w, h = int(rig.canvas.width), int(rig.canvas.height)
+    if size is None:
+        if max(w, h) > MAX_SIDE:
+            raise UserError(
+                f"canvas {w}x{h}: larger than the renderer's {MAX_SIDE} px a side; "
+                f"pass --size N (at most {MAX_SIDE}) for a smaller render"
+            )
+        return w, h
+    check_render_size(size)
     s = size / max(w, h)
     return max(1, round(w * s)), max(1, round(h * s))
 
@@ -124,10 +137,13 @@ class Renderer:
             # pre-offset into it, so each layer is one indexed draw of its own range
             starts = rig.vertex_starts()
             self._pos = ctx.buffer(reserve=max(int(starts[-1]), 1) * 8)
-            uvs = np.concatenate([l.mesh.uvs for l in rig.layers] or [np.zeros((1, 2))]).astype("f4")
-            self._uv = ctx.buffer(uvs.tobytes())
+            # GL buffers cannot be empty: a rig with no vertices or no triangles gets one
+            # placeholder entry, never drawn (layers without triangles are skipped)
+            uvs = np.concatenate([l.mesh.uvs for l in rig.layers] + [np.zeros((0, 2))]).astype("f4")
+            self._uv = ctx.buffer((uvs if uvs.size else np.zeros((1, 2), "f4")).tobytes())
             idx = [l.mesh.triangles.astype(np.int64) + starts[i] for i, l in enumerate(rig.layers)]
-            self._ibo = ctx.buffer(np.concatenate(idx or [np.zeros((1, 3))]).astype("u4").tobytes())
+            tris = np.concatenate(idx + [np.zeros((0, 3), np.int64)]).astype("u4")
+            self._ibo = ctx.buffer((tris if tris.size else np.zeros((1, 3), "u4")).tobytes())
             self._vao = ctx.vertex_array(prog, [(self._pos, "2f", "a_pos"), (self._uv, "2f", "a_uv")],
                                          self._ibo, index_element_size=4)
             self._layers = []

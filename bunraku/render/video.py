@@ -6,6 +6,7 @@ All writers take (H, W, 4) uint8 straight-alpha frames and write atomically
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,14 @@ from bunraku.fsio import atomic_file
 
 STILL_FORMATS = {".png"}
 ANIM_FORMATS = {".gif", ".apng", ".webp", ".mp4", ".webm"}
+#: Frame rates: a frame lasts 1 ms to 10 s (APNG stores milliseconds in 16 bits).
+MIN_FPS, MAX_FPS = 0.1, 1000.0
+
+
+def check_fps(fps: float) -> None:
+    """Raise UserError unless ``fps`` is a finite rate between MIN_FPS and MAX_FPS."""
+    if not (math.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise UserError(f"--fps {fps:g}: must be between {MIN_FPS:g} and {MAX_FPS:g} frames per second")
 
 
 def _over(frame: np.ndarray, background: tuple[int, int, int]) -> np.ndarray:
@@ -43,6 +52,7 @@ def write_animation(frames: list[np.ndarray], path: str | Path, fps: float = 24.
         raise UserError(f"{path}: unsupported animation format {ext!r} (use {', '.join(sorted(ANIM_FORMATS))})")
     if not frames:
         raise UserError(f"{path}: no frames to write")
+    check_fps(fps)
     with atomic_file(path, overwrite) as tmp:
         ms = int(round(1000.0 / fps))
         if ext == ".gif":

@@ -8,6 +8,7 @@ from the layer's rest value. Everything that draws or measures a rig goes throug
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -25,6 +26,13 @@ class UnknownParameterError(UserError, KeyError):
 
     def __str__(self) -> str:
         return f"unknown parameter {self.pid!r} (the rig has: {', '.join(self.known) or 'none'})"
+
+
+class NonFiniteValueError(UserError, ValueError):
+    """A parameter value that is NaN or infinite: an input error, never clamped."""
+
+    def __init__(self, pid: str, value: float):
+        super().__init__(f"parameter {pid!r}: value {value!r} is not a finite number")
 
 
 @dataclass
@@ -90,7 +98,7 @@ class Poser:
             for t in tracks:
                 li = index[t.layer]
                 vidx.append(np.arange(self._starts[li], self._starts[li + 1]))
-                offs.append(t.offsets.astype(np.float64))
+                offs.append(t.offsets)
                 if t.opacity is not None:
                     ol.append(li)
                     op.append(t.opacity.astype(np.float64) - self._rest_opacity[li])
@@ -103,7 +111,8 @@ class Poser:
                     pid,
                     keys,
                     np.concatenate(vidx),
-                    np.concatenate(offs, axis=1) if offs else np.zeros((k, 0, 2)),
+                    # joined in float32, then widened once: one float64 copy, not two
+                    np.concatenate(offs, axis=1).astype(np.float64) if offs else np.zeros((k, 0, 2)),
                     np.array(ol, np.int64),
                     np.stack(op, axis=1) if op else np.zeros((k, 0)),
                     np.array(dl, np.int64),
@@ -112,12 +121,15 @@ class Poser:
             )
 
     def values(self, values: Mapping[str, float] | None = None) -> dict[str, float]:
-        """Complete a partial {parameter id: value} with defaults, checking every id."""
+        """Complete a partial {parameter id: value} with defaults, checking every id and
+        value (UnknownParameterError, NonFiniteValueError)."""
         out = {p.id: float(p.default) for p in self.rig.parameters}
         for pid, v in (values or {}).items():
             if pid not in self._params:
                 raise UnknownParameterError(pid, self.param_ids)
             out[pid] = float(v)
+            if not math.isfinite(out[pid]):
+                raise NonFiniteValueError(pid, out[pid])
         return out
 
     def __call__(self, values: Mapping[str, float] | None = None) -> Pose:
