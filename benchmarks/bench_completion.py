@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 from bunraku.decompose.fill import pull_push
 from bunraku.decompose.learned import completion
 from bunraku.decompose.learned.completion import CompletionNet, layer_cases

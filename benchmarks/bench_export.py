@@ -6,8 +6,6 @@ character; also Inochi2D and PSD export times against saving the rig bundle."""
 from __future__ import annotations
 
 import io
-import sys
-from pathlib import Path
 
 from _util import median_time
 
@@ -17,9 +15,9 @@ from bunraku.export.inochi2d import inp_bytes
 from bunraku.export.moc3 import build_moc3
 from bunraku.export.plan import plan
 from bunraku.export.psd import build_psd
-from bunraku.testing import synthetic_character
 from bunraku.rig import load
 from bunraku.rig.bundle import rig_to_files
+from bunraku.testing import synthetic_character
 
 
 def cubism_moc(rig, full_grid: bool) -> bytes:

@@ -17,7 +17,6 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-
 from bunraku.corpus import find_models, load_source
 from bunraku.corpus.fetch import cache_dir
 

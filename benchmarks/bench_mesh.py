@@ -11,15 +11,11 @@ from __future__ import annotations
 
 import resource
 import statistics
-import sys
-from pathlib import Path
 
 import cv2
-
 import numpy as np
-from scipy.spatial import Delaunay
-
 from _util import median_time
+from scipy.spatial import Delaunay
 
 from bunraku.example import build_example_rig
 from bunraku.mesh import grid_mesh, mesh_from_alpha

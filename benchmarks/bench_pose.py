@@ -3,17 +3,13 @@ measured in the same run), on the example and on a 100-layer x 24-parameter rig.
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
-
 from _util import median_time
-from bunraku.testing import disc_rig as synthetic_rig
 
 from bunraku.example import build_example_rig
 from bunraku.rig import Poser
 from bunraku.rig.parameters import VOCAB_24
+from bunraku.testing import disc_rig as synthetic_rig
 
 
 def naive_pose(rig, values):

@@ -4,15 +4,13 @@ NumPy reference rasterizer on the same frame."""
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
 from _util import median_time
-from bunraku.testing import disc_rig as synthetic_rig
 
 from bunraku.render import Renderer
 from bunraku.render.reference import render_reference
+from bunraku.testing import disc_rig as synthetic_rig
 
 TARGET_FPS = 25.0
 

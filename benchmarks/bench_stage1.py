@@ -20,21 +20,18 @@ import argparse
 import dataclasses
 import json
 import pickle
-import sys
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
-
-
 from _util import median_time
+from PIL import Image
 
 from bunraku.bench.stage1 import aggregate_stage1, composite, score_stage1
 from bunraku.decompose.learned import LearnedDecomposer
-from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples, random_pose
 from bunraku.decompose.single import SingleLayerDecomposer
 from bunraku.decompose.stack import LayerStack
 from bunraku.render import render
+from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples, random_pose
 
 REPO = Path(__file__).resolve().parents[1]
 

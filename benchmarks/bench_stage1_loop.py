@@ -35,25 +35,22 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
+from _util import median_time
 from PIL import Image
 
-
-from _util import median_time
-
 from bunraku.animate.checkpoint import load as load_checkpoint
-from bunraku.pipeline import PREVIEW_PARAMS, animate_to_bundle, rig_from_stack
 from bunraku.animate.infer import animate_rig
-from bunraku.render.compare import psnr, ssim
+from bunraku.decompose import write_stack
 from bunraku.decompose.flat import decompose_image, make_decomposer
 from bunraku.decompose.learned import LearnedDecomposer
-from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples
-from bunraku.decompose import write_stack
+from bunraku.pipeline import PREVIEW_PARAMS, animate_to_bundle, rig_from_stack
 from bunraku.render import loop_values, render, render_frames
+from bunraku.render.compare import psnr, ssim
+from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples
 
 REPO = Path(__file__).resolve().parents[1]
 

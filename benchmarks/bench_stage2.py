@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from _util import median_time
 
 from bunraku.animate.data import MOVE_GATE
@@ -91,11 +90,11 @@ def main() -> int:
 
     from bunraku.animate.appearance import FeatureCache, get_encoder
     from bunraku.animate.checkpoint import load
-    from bunraku.pipeline import rig_from_stack
+    from bunraku.animate.data import character_from_rig
     from bunraku.animate.infer import animate_rig, keypose_plan, predict_passes
     from bunraku.animate.model import KeyposeTransformer, ModelConfig
+    from bunraku.pipeline import rig_from_stack
     from bunraku.rig.bundle import save
-    from bunraku.animate.data import character_from_rig
 
     torch.set_num_threads(2)
     stack = nineteen_layer_stack()

@@ -20,16 +20,14 @@ from __future__ import annotations
 
 import json
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-from bunraku.testing import disc_rig as synthetic_rig
-
 from bunraku.example import example_bundle_path
 from bunraku.render import Renderer
 from bunraku.rig import BundleError, load, save
+from bunraku.testing import disc_rig as synthetic_rig
 from bunraku.viewer.browser import CHROMIUM, launch, open_viewer
 from bunraku.viewer.server import running
 

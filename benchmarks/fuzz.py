@@ -144,11 +144,11 @@ class Plan:
         self.must_fail: str | None = None
         self.outputs: list[str] = [a for a in argv if a.startswith("out/")]
 
-    def op(self, *args) -> "Plan":
+    def op(self, *args) -> Plan:
         self.ops.append(list(args))
         return self
 
-    def fail(self, why: str) -> "Plan":
+    def fail(self, why: str) -> Plan:
         self.must_fail = self.must_fail or why
         return self
 

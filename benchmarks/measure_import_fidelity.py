@@ -21,13 +21,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-
-from bunraku.corpus import find_models, load_source
 from bunraku.corpus import bundle_names as _bundle_names
+from bunraku.corpus import find_models, load_source
 from bunraku.corpus.convert import to_rig
 from bunraku.corpus.fetch import cache_dir
-from bunraku.render.compare import psnr
 from bunraku.corpus.fidelity import Checker, over_white, source_composite
+from bunraku.render.compare import psnr
 
 REPO = Path(__file__).resolve().parents[1]
 

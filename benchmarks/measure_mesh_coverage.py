@@ -19,13 +19,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import importlib.util
 import json
 import os
 import sys
 import time
 from pathlib import Path
-
-import importlib.util
 
 import cv2
 import numpy as np

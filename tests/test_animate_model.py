@@ -10,8 +10,14 @@ import torch
 
 from bunraku.animate.checkpoint import load, save, warm_start
 from bunraku.animate.model import (
-    AMPLITUDE_FLOOR, KeyposeEnsemble, KeyposeTransformer, ModelConfig, count_parameters, displacement,
-    layer_slot, stage2_loss,
+    AMPLITUDE_FLOOR,
+    KeyposeEnsemble,
+    KeyposeTransformer,
+    ModelConfig,
+    count_parameters,
+    displacement,
+    layer_slot,
+    stage2_loss,
 )
 from bunraku.errors import UserError
 from bunraku.rig.parameters import VOCAB_8, VOCAB_24

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from bunraku.errors import OutputExistsError
-
 from bunraku.example import build_example_rig, example_bundle_path
 from bunraku.rig import BundleError, load, save
 from bunraku.rig.bundle import schema

@@ -3,7 +3,6 @@ small npm Cubism 2 models and the Cubism 3+ samples."""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 

@@ -11,9 +11,9 @@ import pytest
 
 from bunraku.corpus import find_models, load_source
 from bunraku.corpus.convert import HIDDEN_OPACITY, is_hit_area, to_rig
-from bunraku.render.compare import psnr
 from bunraku.corpus.fidelity import Checker, over_white, source_composite
 from bunraku.corpus.source import SourceError
+from bunraku.render.compare import psnr
 from bunraku.rig.bundle import load, rig_to_files, save
 from bunraku.rig.parameters import canonical_id
 

@@ -8,7 +8,13 @@ import pytest
 import torch
 
 from bunraku.decompose.learned.completion import (
-    SIZE, CompletionNet, completion_loss, layer_cases, predict, samples_from_stack, to_tensor,
+    SIZE,
+    CompletionNet,
+    completion_loss,
+    layer_cases,
+    predict,
+    samples_from_stack,
+    to_tensor,
 )
 from bunraku.decompose.learned.net import SegNet
 from bunraku.decompose.learned.weights import load_weights, save_weights
@@ -79,7 +85,7 @@ def test_predict_stays_inside_the_covered_region():
 
 
 def test_decomposer_uses_the_completion_network():
-    from tests.test_decompose_learned import FixedSegmentation, SKIN, TAIL
+    from tests.test_decompose_learned import SKIN, TAIL, FixedSegmentation
 
     # hair (back) behind a face that sticks out below it
     n = 64
@@ -95,7 +101,7 @@ def test_decomposer_uses_the_completion_network():
     classical = FixedSegmentation(labels, complete=True)
     learned = FixedSegmentation(labels, complete=True)
     learned.completion_net = _always()
-    (hair_c, face_c), (hair_l, face_l) = classical.decompose(image).layers, learned.decompose(image).layers
+    (hair_c, _face_c), (hair_l, face_l) = classical.decompose(image).layers, learned.decompose(image).layers
     assert hair_c.cls == hair_l.cls == "hair/tail" and face_l.cls == "face/skin"
     # the network continues the hair behind all of the face, past the visible part's
     # convex hull, which ends at the chord of the crescent

@@ -175,8 +175,8 @@ def test_gate_finds_no_backdrop_behind_a_real_character(samples_dir):
 
     from bunraku.corpus import find_models, load_source
     from bunraku.corpus.convert import to_rig
-    from bunraku.train.stage1.corpus import random_pose
     from bunraku.render import render
+    from bunraku.train.stage1.corpus import random_pose
 
     for folder, colour in (("Hiyori", (255, 255, 255)), ("Hiyori", (40, 90, 160)), ("tororo", (230, 200, 180))):
         (model,) = [m for m in find_models(samples_dir / folder) if m.name.endswith(".model3.json")]
@@ -192,7 +192,7 @@ def test_gate_finds_no_backdrop_behind_a_real_character(samples_dir):
 def test_modes_are_handled(tmp_path, example_rgba, mode):
     flat = Image.fromarray(_over(example_rgba, (255, 255, 255)))
     im = Image.fromarray(example_rgba) if mode == "RGBA" else (
-        Image.fromarray((np.asarray(flat.convert("L"), np.uint16) * 257)) if mode == "I;16"
+        Image.fromarray(np.asarray(flat.convert("L"), np.uint16) * 257) if mode == "I;16"
         else flat.convert(mode))
     path = tmp_path / ("in.tif" if mode in ("CMYK", "I;16") else "in.png")
     im.save(path)

@@ -3,7 +3,6 @@ its weights file checks, and the shipped weights on the built-in example."""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import torch
@@ -133,6 +132,7 @@ def test_shipped_weights_on_the_example():
     if shipped_weights() is None:
         pytest.skip("no shipped decomposer weights")
     from PIL import Image
+
     from bunraku.decompose import load_layer_stack
     from bunraku.decompose.flat import decompose_image
     from bunraku.example.files import example_flat_png_path, example_psd_path
@@ -157,9 +157,9 @@ def test_shipped_weights_on_the_example():
 def test_ground_truth_stack_recomposes_the_render(samples_dir, folder):
     from bunraku.corpus import find_models, load_source
     from bunraku.corpus.convert import to_rig
-    from bunraku.train.stage1.corpus import gt_stack, random_pose
-    from bunraku.render.compare import psnr
     from bunraku.render import render
+    from bunraku.render.compare import psnr
+    from bunraku.train.stage1.corpus import gt_stack, random_pose
 
     (model,) = [m for m in find_models(samples_dir / folder) if m.name.endswith(".model3.json")]
     rig, _ = to_rig(load_source(model), max_size=512)

@@ -16,8 +16,8 @@ from bunraku.edit.preview import choose_poses
 from bunraku.edit.write import edited_files
 from bunraku.errors import UserError
 from bunraku.example import example_bundle_path
-from bunraku.rig import load
 from bunraku.fsio import write_tree
+from bunraku.rig import load
 from bunraku.rig.bundle import encode_png, rig_to_files, texture_paths
 
 

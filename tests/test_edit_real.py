@@ -9,8 +9,8 @@ from PIL import Image
 
 from bunraku.cli import main
 from bunraku.edit import EditVerificationError, verify_edit
-from bunraku.rig import load, save
 from bunraku.fsio import write_tree
+from bunraku.rig import load, save
 from bunraku.rig.bundle import rig_to_files, texture_paths
 
 MODEL = "Hiyori/Hiyori.model3.json"

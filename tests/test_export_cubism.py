@@ -15,10 +15,10 @@ from bunraku.export import atlas
 from bunraku.export.cubism import cubism_files, export_cubism, physics3_json, unknown_parameter_warnings
 from bunraku.export.moc3 import build_moc3, decimal_places
 from bunraku.export.plan import plan
-from bunraku.testing import synthetic_character
 from bunraku.export.validate import MocInvalid, validate_moc3
 from bunraku.export.verify import verify
 from bunraku.rig import Canvas, Layer, Mesh, Parameter, Rig, Track, load
+from bunraku.testing import synthetic_character
 
 TOL_PX = 0.5
 
@@ -171,7 +171,7 @@ def test_plan_uses_warps_and_stays_small(example):
     plans = plan(example)
     assert any(p.warps for p in plans)
     full = 0
-    for li, l in enumerate(example.layers):
+    for l in example.layers:
         g = int(np.prod([t.keys.size for t in example.tracks if t.layer == l.id] or [1]))
         full += g * l.mesh.vertex_count * 2
     assert sum(p.float_count() for p in plans) < full

@@ -123,7 +123,7 @@ def closed_within(s: socket.socket, seconds: float) -> bool:
     s.settimeout(seconds)
     try:
         return s.recv(1024) == b""
-    except socket.timeout:
+    except TimeoutError:
         return False
 
 

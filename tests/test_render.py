@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from bunraku.render.compare import psnr
 from bunraku.example import build_example_rig
 from bunraku.render import Renderer, loop_values, render, render_frames, write_animation
+from bunraku.render.compare import psnr
 from bunraku.render.reference import render_reference
 from bunraku.rig import Canvas, Layer, Mesh, Parameter, Rig
 

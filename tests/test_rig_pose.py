@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from bunraku.rig import Canvas, Layer, Mesh, Parameter, Rig, RigError, Track, pose, validate
+from bunraku.rig.parameters import VOCAB_8, VOCAB_24, canonical_id
 from bunraku.rig.pose import UnknownParameterError
 from bunraku.rig.taxonomy import CLASSES, SUBCLASSES, class_of, matches, mirror_subclass
-from bunraku.rig.parameters import VOCAB_8, VOCAB_24, canonical_id
 
 
 def tiny_rig() -> Rig:

@@ -9,15 +9,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bunraku.train import baselines as B
+from bunraku.animate.data import MOVE_GATE, Character, Record, character_from_rig
 from bunraku.animate.model import ModelConfig
-from bunraku.rig.parameters import VOCAB_8
-from bunraku.animate.data import Character, Record, character_from_rig
-from bunraku.train.pack import read_pack, write_pack
-from bunraku.animate.data import MOVE_GATE
 from bunraku.bench.stage2 import evaluate, score_record, summarise
+from bunraku.rig.parameters import VOCAB_8
+from bunraku.train import baselines as B
 from bunraku.train.eval import kfold
 from bunraku.train.loop import TrainConfig, train
+from bunraku.train.pack import read_pack, write_pack
 
 
 @pytest.fixture(scope="module")
@@ -167,10 +166,10 @@ def test_records_are_measured_from_the_neutral_pose(samples_dir):
     ParamBodyAngleX = -10): measured from there, every key of its head turn moved right.
     From the neutral pose the turn goes left at negative keys and right at positive
     ones, and the character's rest geometry is that neutral pose."""
+    from bunraku.animate.data import neutral_values, rig_records
     from bunraku.corpus import find_models, load_source
     from bunraku.corpus.convert import to_rig
     from bunraku.rig.pose import pose
-    from bunraku.animate.data import neutral_values, rig_records
 
     (model,) = find_models(samples_dir / "izumi")
     rig, _ = to_rig(load_source(model), max_size=256)
@@ -245,8 +244,8 @@ def test_cross_validation_scores_every_method_on_held_out_groups(example_rig, ex
 def test_motion_prior_is_the_class_mean_and_travels_with_the_checkpoint(tmp_path, example_char):
     from bunraku.animate.checkpoint import PRIOR, load, save
     from bunraku.animate.prior import MotionPrior
-    from bunraku.errors import UserError
     from bunraku.bench.stage2 import ModelPredictor
+    from bunraku.errors import UserError
 
     c = example_char
     prior = MotionPrior.fit([c])

@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from bunraku.render.compare import psnr
-from bunraku.testing import pose_paths_rig
 from bunraku.example import example_bundle_path
 from bunraku.render import Renderer
+from bunraku.render.compare import psnr
 from bunraku.render.textures import downsample2, premultiply
-from bunraku.rig import Canvas, Layer, Mesh, Parameter, Poser, Rig, Track, load, save
+from bunraku.rig import Poser, Rig, load, save
+from bunraku.testing import pose_paths_rig
 from bunraku.viewer.browser import CHROMIUM, launch, open_viewer, pixels
 from bunraku.viewer.server import running
 
@@ -68,7 +68,7 @@ def values(page) -> dict[str, float]:
 def random_values(rig: Rig, rng, n: int) -> list[dict[str, float]]:
     """Values across and beyond each range (clamping), partial dicts, and exact keys."""
     out = []
-    for k in range(n):
+    for _ in range(n):
         v = {}
         for p in rig.parameters:
             if rng.random() < 0.8:

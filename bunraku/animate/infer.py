@@ -16,10 +16,10 @@ import torch
 
 from bunraku.animate.appearance import FeatureCache, get_encoder
 from bunraku.animate.checkpoint import Checkpoint
+from bunraku.animate.data import MODEL_INPUTS, Character, character_from_rig, collate, make_sample
 from bunraku.animate.model import KeyposeTransformer, displacement
 from bunraku.rig.model import Parameter, Rig, Track
 from bunraku.rig.parameters import STANDARD, canonical_id
-from bunraku.animate.data import MODEL_INPUTS, Character, character_from_rig, collate, make_sample
 
 
 def device_for(name: str | None = None) -> torch.device:

@@ -101,7 +101,7 @@ class ModelConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ModelConfig":
+    def from_dict(cls, d: dict) -> ModelConfig:
         """The config of a record written by ``to_dict`` (records in the older spelling go
         through ``bunraku.animate.checkpoint.upgrade_model_record`` first)."""
         names = {f.name for f in fields(cls)}
@@ -226,7 +226,7 @@ def _head(d: int, out: int, layers: int) -> nn.Sequential:
 class KeyposeTransformer(nn.Module):
     """F_θ2 of Eq. 9. See the module docstring for the equations."""
 
-    def __init__(self, cfg: ModelConfig = ModelConfig()):
+    def __init__(self, cfg: ModelConfig = ModelConfig()):  # noqa: B008 (a frozen config)
         super().__init__()
         if cfg.d_model % cfg.n_heads:
             raise ValueError("d_model must be divisible by n_heads")

@@ -43,7 +43,7 @@ class MotionPrior:
         self.constant = constant  # (param, q) -> (2,)
 
     @classmethod
-    def fit(cls, characters, params: list[str] | None = None) -> "MotionPrior":
+    def fit(cls, characters, params: list[str] | None = None) -> MotionPrior:
         """Pool the records of ``characters`` (``bunraku.animate.data.Character``), only
         those of ``params`` when given (a model's vocabulary: the rest is never looked up)."""
         acc: dict[tuple, list] = {}
@@ -99,7 +99,7 @@ class MotionPrior:
         return json.dumps({"format": FORMAT, "version": 1, "table": rows, "constant": const}) + "\n"
 
     @classmethod
-    def from_json(cls, text: str) -> "MotionPrior":
+    def from_json(cls, text: str) -> MotionPrior:
         d = json.loads(text)
         if d.get("format") != FORMAT:
             raise ValueError(f"not a {FORMAT} file")

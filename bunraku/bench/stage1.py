@@ -31,8 +31,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from bunraku.render.compare import psnr, ssim
 from bunraku.decompose.stack import LayerStack
+from bunraku.render.compare import psnr, ssim
 
 EPS = 1e-8
 TAU = 0.5

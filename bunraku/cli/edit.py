@@ -7,11 +7,11 @@ from pathlib import Path
 from rich.progress import Progress
 
 from bunraku.cli.args import load_bundle
-from bunraku.fsio import check_output
 from bunraku.edit import ops
 from bunraku.edit.select import select_layers
 from bunraku.edit.write import edited_files, write_verified
 from bunraku.errors import UserError
+from bunraku.fsio import check_output
 
 
 def _check_values(args) -> None:
@@ -143,7 +143,7 @@ def register(sub) -> None:
     g.add_argument("--map-color", nargs=2, metavar=("FROM", "TO"), default=None,
                    help="move the colours near FROM to TO (#RRGGBB or R,G,B), keeping shading")
     g.add_argument("--tolerance", type=float, default=None,
-                   help="how near FROM a colour must be, as CIELAB Delta E 76 (default %g)" % ops.DEFAULT_TOLERANCE)
+                   help=f"how near FROM a colour must be, as CIELAB Delta E 76 (default {ops.DEFAULT_TOLERANCE:g})")
     g = p.add_argument_group("replace")
     g.add_argument("--replace", metavar="IMAGE", default=None, help="take the RGB from this image")
     g.add_argument("--fit", action="store_true", help="resize IMAGE to the layer (else a size mismatch is an error)")

@@ -4,21 +4,16 @@ coverage, optionally draw it (-o) or print it as JSON (--json)."""
 from __future__ import annotations
 
 import json
-import os
 import sys
 import warnings
-from pathlib import Path
 
-import numpy as np
-from PIL import Image
-
-from bunraku.fsio import check_output
-from bunraku.render.video import write_png
 from bunraku.errors import UserError
+from bunraku.fsio import check_output
 from bunraku.images import read_rgba
 from bunraku.mesh.alpha import MAX_BUDGET, MIN_BUDGET, EmptyLayerWarning, mesh_from_alpha
 from bunraku.mesh.coverage import mesh_stats
 from bunraku.mesh.overlay import overlay
+from bunraku.render.video import write_png
 
 
 def register(sub) -> None:

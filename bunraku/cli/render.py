@@ -7,8 +7,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bunraku.cli.args import add_set_option, load_bundle, parse_set
-from bunraku.fsio import check_output
 from bunraku.errors import UserError
+from bunraku.fsio import check_output
 from bunraku.render.gl import Renderer, check_render_size
 from bunraku.render.loop import loop_values, render_frames
 from bunraku.render.video import ANIM_FORMATS, check_fps, write_animation, write_png

@@ -20,11 +20,11 @@ import ctypes as C
 import importlib.util
 import os
 import sys
+from collections.abc import Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -285,11 +285,11 @@ class CubismModel:
         self.update()
 
     @classmethod
-    def from_moc3_bytes(cls, data: bytes) -> "CubismModel":
+    def from_moc3_bytes(cls, data: bytes) -> CubismModel:
         return cls(data)
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "CubismModel":
+    def from_file(cls, path: str | Path) -> CubismModel:
         return cls(Path(path).read_bytes())
 
     # -- parameters and parts ------------------------------------------------------------

@@ -11,7 +11,6 @@ from bunraku.decompose.image import as_rgba, read_image
 from bunraku.decompose.stack import LayerStack
 from bunraku.errors import UserError
 
-
 DECOMPOSERS = ("auto", "learned", "segment", "single")
 
 

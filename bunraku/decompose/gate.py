@@ -93,7 +93,7 @@ def gate(image: np.ndarray) -> GateResult:
     fill[bg] = rgbf[bg]
     g = _split(rgb, bg, fill, fill)
     g.notes.append(f"a flat backdrop behind the character ({sheet.mean():.0%} of the image, "
-                   "colour " + "#%02x%02x%02x" % tuple(int(c) for c in np.median(rgb[sheet], 0))
+                   "colour #" + "".join(f"{int(c):02x}" for c in np.median(rgb[sheet], 0))
                    + ") is kept static with the background")
     return g
 

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from bunraku.edit.verify import VerifyReport, regular_file, verify_edit
-from bunraku.rig import Rig
 from bunraku.fsio import write_tree
-from bunraku.rig.bundle import BUFFER_NAME, RIG_JSON, BundleError, encode_png, rig_to_files, texture_paths
+from bunraku.rig import Rig
+from bunraku.rig.bundle import BundleError, encode_png, rig_to_files, texture_paths
 
 # The files an edit carries over are held in memory until written: past this many bytes
 # (a real bundle's textures are tens of MB; sparse files cost nothing on disk) it refuses.

@@ -28,11 +28,19 @@ import numpy as np
 from PIL import Image
 
 from bunraku.errors import UserError
-from bunraku.fsio import check_output, write_file
 from bunraku.export.checks import (
-    MAX_FLOAT32_PX, MAX_U16_VERTICES, canvas_size, require_boxes, require_float32_parameters,
-    require_opacity_tracks, require_reach, require_text, require_textures, require_u16_meshes,
+    MAX_FLOAT32_PX,
+    MAX_U16_VERTICES,
+    canvas_size,
+    require_boxes,
+    require_float32_parameters,
+    require_opacity_tracks,
+    require_reach,
+    require_text,
+    require_textures,
+    require_u16_meshes,
 )
+from bunraku.fsio import check_output, write_file
 from bunraku.rig.bundle import encode_png
 from bunraku.rig.model import Rig
 

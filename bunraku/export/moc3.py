@@ -19,8 +19,13 @@ from moc3 import CountIdx, Moc3, MocVersion
 
 from bunraku.errors import UserError
 from bunraku.export.checks import (
-    MAX_FLOAT32_PX, canvas_size, require_float32_parameters, require_opacity_tracks,
-    require_reach, require_text, require_u16_meshes,
+    MAX_FLOAT32_PX,
+    canvas_size,
+    require_float32_parameters,
+    require_opacity_tracks,
+    require_reach,
+    require_text,
+    require_u16_meshes,
 )
 from bunraku.export.plan import Binding, LayerPlan, cu_scale, plan
 from bunraku.rig.model import Rig

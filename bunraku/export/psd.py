@@ -10,8 +10,6 @@ through ``bunraku.decompose.psd.load_psd``.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 from PIL import Image
@@ -19,8 +17,8 @@ from psd_tools import PSDImage
 from psd_tools.api.layers import Group, PixelLayer
 
 from bunraku.errors import UserError
-from bunraku.fsio import check_output, write_file
 from bunraku.export.checks import canvas_size, require_boxes, require_layers, require_text
+from bunraku.fsio import check_output, write_file
 from bunraku.images import MAX_PIXELS
 from bunraku.rig.model import Rig
 

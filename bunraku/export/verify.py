@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bunraku.render.compare import psnr
 from bunraku.cubism.core import CubismModel
+from bunraku.render.compare import psnr
 from bunraku.rig.model import Rig
 from bunraku.rig.pose import Poser
 

@@ -9,9 +9,9 @@ same one; the output is in that frame.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from bunraku.geometry import triangle_cross
-from scipy.spatial import cKDTree
 
 # Inverse-distance weighting outside the source mesh: Shepard's classic power 2 over the
 # nearest few source vertices (more would blur a part's motion into its neighbours').

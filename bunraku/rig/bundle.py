@@ -10,10 +10,8 @@ import io
 import json
 import math
 import os
-import shutil
 import stat
 import struct
-import tempfile
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path, PurePosixPath
@@ -27,8 +25,19 @@ from bunraku.errors import UserError
 from bunraku.fsio import write_tree
 from bunraku.images import read_rgba
 from bunraku.rig.model import (
-    F32_MAX, MAX_TEXTURE_PIXELS_TOTAL, Canvas, Layer, Mesh, Parameter, Rig, RigError, Track, check_box,
-    check_canvas, check_totals, validate,
+    F32_MAX,
+    MAX_TEXTURE_PIXELS_TOTAL,
+    Canvas,
+    Layer,
+    Mesh,
+    Parameter,
+    Rig,
+    RigError,
+    Track,
+    check_box,
+    check_canvas,
+    check_totals,
+    validate,
 )
 
 FORMAT_VERSION = 1

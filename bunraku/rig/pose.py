@@ -9,8 +9,8 @@ from the layer's rest value. Everything that draws or measures a rig goes throug
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 

@@ -48,7 +48,7 @@ def coordinate_mlp_config(cfg: ModelConfig) -> ModelConfig:
 class ZeroMotion:
     name = "zero motion"
 
-    def fit(self, train: list[Character]) -> "ZeroMotion":
+    def fit(self, train: list[Character]) -> ZeroMotion:
         return self
 
     def predict(self, c: Character, r: Record) -> np.ndarray:
@@ -62,7 +62,7 @@ def _moving(r: Record) -> np.ndarray:
 class ConstantDirection:
     name = "constant direction per (p, key)"
 
-    def fit(self, train: list[Character]) -> "ConstantDirection":
+    def fit(self, train: list[Character]) -> ConstantDirection:
         self.prior = MotionPrior.fit(train)
         return self
 
@@ -73,7 +73,7 @@ class ConstantDirection:
 class ClassMean:
     name = "class mean (subclass x region)"
 
-    def fit(self, train: list[Character]) -> "ClassMean":
+    def fit(self, train: list[Character]) -> ClassMean:
         self.prior = MotionPrior.fit(train)
         return self
 
@@ -84,7 +84,7 @@ class ClassMean:
 class CharacterMeanOracle:
     name = "oracle: character mean per (p, key)"
 
-    def fit(self, train: list[Character]) -> "CharacterMeanOracle":
+    def fit(self, train: list[Character]) -> CharacterMeanOracle:
         return self
 
     def predict(self, c: Character, r: Record) -> np.ndarray:
@@ -97,7 +97,7 @@ class CharacterMeanOracle:
 class TranslationOracle:
     name = "oracle: rigid translation per layer"
 
-    def fit(self, train: list[Character]) -> "TranslationOracle":
+    def fit(self, train: list[Character]) -> TranslationOracle:
         return self
 
     def predict(self, c: Character, r: Record) -> np.ndarray:
@@ -121,7 +121,7 @@ class FFDOracle:
         self.n = n
         self.name = f"oracle: FFD {n}x{n} lattice"
 
-    def fit(self, train: list[Character]) -> "FFDOracle":
+    def fit(self, train: list[Character]) -> FFDOracle:
         return self
 
     def predict(self, c: Character, r: Record) -> np.ndarray:

@@ -21,8 +21,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from bunraku.animate.infer import autocast, device_for
 from bunraku.animate.data import MODEL_INPUTS, MOVE_GATE, Character, collate, layer_amplitudes, make_sample
+from bunraku.animate.infer import autocast, device_for
 from bunraku.animate.model import KeyposeEnsemble, KeyposeTransformer, ModelConfig, config_field, stage2_loss
 from bunraku.fsio import write_file
 

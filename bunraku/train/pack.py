@@ -30,12 +30,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from bunraku.errors import UserError
-from bunraku.fsio import atomic_dir, check_output
 from bunraku.animate.data import Character, Record, character_from_rig
 from bunraku.corpus.characters import character_group, licence_category
+from bunraku.errors import UserError
+from bunraku.fsio import atomic_dir, check_output
 from bunraku.geometry import starts
 from bunraku.rig.taxonomy import SUBCLASS_IDS
+
 
 def bundle_name(path: Path) -> str:
     """A unique character name for an imported bundle: its folder name without

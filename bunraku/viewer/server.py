@@ -34,11 +34,12 @@ import sys
 import threading
 import time
 import webbrowser
+from collections.abc import Iterator
 from contextlib import contextmanager
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path, PurePosixPath
-from typing import Iterator, TextIO
+from typing import TextIO
 from urllib.parse import unquote, urlsplit
 
 import bunraku

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from torch import nn
 import torch.nn.functional as F
+from torch import nn
 
 from bunraku.decompose.learned.inputs import to_input
 from bunraku.decompose.learned.net import _block, _coords
@@ -55,7 +55,7 @@ class CompletionNet(nn.Module):
         return {"kind": "completion", "widths": list(self.widths)}
 
     @classmethod
-    def from_arch(cls, arch: dict) -> "CompletionNet":
+    def from_arch(cls, arch: dict) -> CompletionNet:
         if arch.get("kind") != "completion":
             raise ValueError(f"kind {arch.get('kind')!r} is not 'completion'")
         return cls(tuple(arch["widths"]))

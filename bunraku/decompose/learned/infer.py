@@ -85,7 +85,7 @@ class LearnedDecomposer(Decomposer):
 
     @classmethod
     def load(cls, path: Path | None = None, complete: bool = True,
-             completion_path: Path | None | bool = None) -> "LearnedDecomposer":
+             completion_path: Path | None | bool = None) -> LearnedDecomposer:
         """``completion_path``: completion weights (None: the shipped ones if any;
         False: the classical completion)."""
         path = path or shipped_weights()

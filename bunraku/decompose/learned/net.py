@@ -17,8 +17,8 @@ small to re-estimate them)."""
 from __future__ import annotations
 
 import torch
-from torch import nn
 import torch.nn.functional as F
+from torch import nn
 
 IN_CHANNELS = 6  # premultiplied RGB, alpha, x, y
 #: Decoder widths from the finest level (full resolution) to the coarsest (stride 32).
@@ -93,12 +93,12 @@ class SegNet(nn.Module):
                 "encoder": ENCODER, "tune_blocks": self.tune_blocks}
 
     @classmethod
-    def from_arch(cls, arch: dict) -> "SegNet":
+    def from_arch(cls, arch: dict) -> SegNet:
         if arch.get("encoder") != ENCODER:
             raise ValueError(f"weights for encoder {arch.get('encoder')!r}, this version has {ENCODER!r}")
         return cls(arch["n_labels"], arch["in_channels"], tuple(arch["widths"]), arch["tune_blocks"])
 
-    def train(self, mode: bool = True) -> "SegNet":
+    def train(self, mode: bool = True) -> SegNet:
         super().train(mode)
         self.encoder.eval()
         return self

@@ -26,13 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
+from bunraku.corpus.characters import character_group, licence_category
 from bunraku.decompose.crop import crop_to_alpha
+from bunraku.decompose.learned.inputs import BACKGROUND, N_LABELS
 from bunraku.decompose.stack import LayerStack, StackLayer
 from bunraku.rig.model import Rig
-from bunraku.corpus.characters import character_group, licence_category
-from bunraku.decompose.learned.inputs import BACKGROUND, N_LABELS
 from bunraku.rig.taxonomy import SUBCLASS_IDS
-
 
 # Held out by character group (chosen before any training: a spread of full-body,
 # upper-body, male, female and chibi rigs).

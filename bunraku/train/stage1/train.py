@@ -25,12 +25,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from bunraku.train.stage1.corpus import BACKGROUND, HELD_OUT_GROUPS, CorpusRig
-from bunraku.train.stage1.dataset import INPUT, RENDER, build_samples
-from bunraku.train.stage1.fit import add_common_args, cached, colour_draw, fit, training_rigs
 from bunraku.decompose.learned.net import IN_CHANNELS, WIDTHS, SegNet, make_input
 from bunraku.decompose.learned.weights import save_weights
 from bunraku.rig.taxonomy import SUBCLASS_IDS, mirror_subclass
+from bunraku.train.stage1.corpus import BACKGROUND, HELD_OUT_GROUPS, CorpusRig
+from bunraku.train.stage1.dataset import INPUT, RENDER, build_samples
+from bunraku.train.stage1.fit import add_common_args, cached, colour_draw, fit, training_rigs
 
 ENCODER_LR = 0.1
 MIRROR = torch.tensor([SUBCLASS_IDS.index(mirror_subclass(s)) for s in SUBCLASS_IDS] + [BACKGROUND])

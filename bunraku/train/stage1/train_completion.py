@@ -22,10 +22,10 @@ import numpy as np
 import torch
 
 from bunraku.decompose.learned.completion import CompletionNet, completion_loss, samples_from_stack
+from bunraku.decompose.learned.weights import save_weights
 from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, random_pose
 from bunraku.train.stage1.dataset import RENDER
 from bunraku.train.stage1.fit import add_common_args, cached, colour_draw, fit, training_rigs
-from bunraku.decompose.learned.weights import save_weights
 
 
 def build(rigs, poses: int, seed: int, progress=None) -> tuple[np.ndarray, np.ndarray]:
