@@ -4,12 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rich.progress import Progress
-
 from bunraku.cli.args import load_bundle
 from bunraku.edit import ops
-from bunraku.edit.select import select_layers
-from bunraku.edit.write import edited_files, write_verified
 from bunraku.errors import UserError
 from bunraku.fsio import check_output
 
@@ -74,6 +70,11 @@ def _edit_fn(args, op: str):
 
 
 def _edit(args) -> int:
+    from rich.progress import Progress
+
+    from bunraku.edit.select import select_layers
+    from bunraku.edit.write import edited_files, write_verified
+
     src = Path(args.bundle)
     out = check_output(args.output, args.force, kind="bundle")
     if out.resolve() == src.resolve():

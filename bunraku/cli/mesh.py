@@ -9,11 +9,6 @@ import warnings
 
 from bunraku.errors import UserError
 from bunraku.fsio import check_output
-from bunraku.images import read_rgba
-from bunraku.mesh.alpha import MAX_BUDGET, MIN_BUDGET, EmptyLayerWarning, mesh_from_alpha
-from bunraku.mesh.coverage import mesh_stats
-from bunraku.mesh.overlay import overlay
-from bunraku.render.video import write_png
 
 
 def register(sub) -> None:
@@ -28,7 +23,7 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true",
                    help="print vertices (texture pixels, x right, y down), triangles and figures")
     p.add_argument("--budget", type=int, default=110, metavar="N",
-                   help=f"target vertex count, {MIN_BUDGET} to {MAX_BUDGET} (default 110, the paper's)")
+                   help="target vertex count (default 110, the paper's; a few thousand at most)")
     p.add_argument("--seed", type=int, default=0, help="seed of the interior jitter, >= 0 (default 0)")
     p.add_argument("--force", action="store_true", help="replace an existing overlay file")
     p.set_defaults(func=run)
@@ -37,6 +32,8 @@ def register(sub) -> None:
 def check_args(budget: int, seed: int) -> None:
     """Raise ``UserError`` for a vertex budget outside [MIN_BUDGET, MAX_BUDGET] (above it
     the interior lattice alone costs gigabytes) or a negative seed (NumPy refuses it)."""
+    from bunraku.mesh.alpha import MAX_BUDGET, MIN_BUDGET
+
     if not MIN_BUDGET <= budget <= MAX_BUDGET:
         raise UserError(f"--budget {budget}: must be {MIN_BUDGET} to {MAX_BUDGET} vertices "
                         f"(a layer mesh needs a few hundred at most)")
@@ -45,6 +42,12 @@ def check_args(budget: int, seed: int) -> None:
 
 
 def run(args) -> int:
+    from bunraku.images import read_rgba
+    from bunraku.mesh.alpha import EmptyLayerWarning, mesh_from_alpha
+    from bunraku.mesh.coverage import mesh_stats
+    from bunraku.mesh.overlay import overlay
+    from bunraku.render.video import write_png
+
     check_args(args.budget, args.seed)
     out = None
     if args.output:

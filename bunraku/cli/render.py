@@ -4,13 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tqdm import tqdm
-
 from bunraku.cli.args import add_set_option, load_bundle, parse_set
 from bunraku.errors import UserError
 from bunraku.fsio import check_output
-from bunraku.render.gl import Renderer, check_render_size
-from bunraku.render.loop import loop_values, render_frames
 from bunraku.render.video import ANIM_FORMATS, check_fps, write_animation, write_png
 from bunraku.rig.pose import Poser
 
@@ -35,6 +31,8 @@ def parse_color(text: str | None) -> tuple[int, int, int] | None:
 
 
 def _render(args) -> int:
+    from bunraku.render.gl import Renderer, check_render_size
+
     out = Path(args.output)
     if out.suffix.lower() != ".png":
         raise UserError(f"{out}: bunraku render writes .png (use bunraku loop for animations)")
@@ -56,6 +54,11 @@ def _render(args) -> int:
 
 
 def _loop(args) -> int:
+    from tqdm import tqdm
+
+    from bunraku.render.gl import check_render_size
+    from bunraku.render.loop import loop_values, render_frames
+
     out = Path(args.output)
     if out.suffix.lower() not in ANIM_FORMATS:
         raise UserError(f"{out}: unsupported animation format {out.suffix!r} (use {', '.join(sorted(ANIM_FORMATS))})")

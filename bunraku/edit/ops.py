@@ -13,7 +13,6 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from PIL import Image
 
@@ -42,12 +41,16 @@ def _to_uint8(rgb01: np.ndarray) -> np.ndarray:
 
 def to_lab(rgb: np.ndarray) -> np.ndarray:
     """sRGB uint8 (..., 3) -> CIELAB float32 (..., 3) (L in [0, 100]), D65."""
+    import cv2  # here, not at import: `bunraku --help` stays free of OpenCV
+
     a = _to_float(rgb).reshape(-1, 1, 3)
     return cv2.cvtColor(a, cv2.COLOR_RGB2Lab).reshape(np.shape(rgb))
 
 
 def from_lab(lab: np.ndarray) -> np.ndarray:
     """CIELAB float32 (..., 3) -> sRGB uint8 (..., 3), out-of-gamut colours clipped."""
+    import cv2  # here, not at import: `bunraku --help` stays free of OpenCV
+
     a = np.asarray(lab, np.float32).reshape(-1, 1, 3)
     return _to_uint8(cv2.cvtColor(a, cv2.COLOR_Lab2RGB)).reshape(np.shape(lab))
 
@@ -80,6 +83,8 @@ def check_finite(*options: tuple[str, float | None]) -> None:
 def hsv_shift(rgb: np.ndarray, hue: float = 0.0, saturation: float = 1.0, value: float = 1.0) -> np.ndarray:
     """Rotate hue by ``hue`` degrees and scale saturation and value by the given factors
     (1 = unchanged; results clipped to [0, 1]). HSV of sRGB, float precision."""
+    import cv2  # here, not at import: `bunraku --help` stays free of OpenCV
+
     check_finite(("--hue", hue), ("--saturation", saturation), ("--value", value))
     if saturation < 0 or value < 0:
         raise UserError("--saturation/--value: factors must be >= 0 (1 leaves the channel unchanged)")
