@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bunraku.corpus.raster import Atlas, unpremultiply, warp
-from bunraku.corpus.source import SourceModel, State, load_atlas
+from bunraku.corpus.source import SourceError, SourceModel, State, load_atlas
 from bunraku.corpus.taxonomy_rules import classify
 from bunraku.rig.model import Canvas, Layer, Mesh, Parameter, Rig, Track
 from bunraku.rig.parameters import VOCAB_8, VOCAB_24, canonical_id
@@ -36,6 +36,11 @@ MARGIN_PX = 2
 MOVE_EPS_PX = 1e-4
 #: Opacity at or below this counts as hidden (one 8-bit step).
 HIDDEN_OPACITY = 1.0 / 255.0
+#: Layer textures are drawn only inside the rig canvas grown by this fraction of its
+#: longer side on every side: a drawable's claimed extent never sizes an allocation (a
+#: game model's 112,000 px background on a 6,000 px canvas asked for 30 GiB). Real
+#: models reach 0.35 past the canvas (Gantzert_Felixander), so their textures are whole.
+CLIP_MARGIN = 0.5
 
 
 @dataclass
@@ -141,6 +146,42 @@ def _keys_of(p, src_keys: np.ndarray) -> np.ndarray:
     return k32.astype(np.float64)
 
 
+def clip_box(lo: np.ndarray, hi: np.ndarray, canvas: Canvas) -> tuple[tuple[int, int, int, int], tuple[bool, bool, bool, bool]]:
+    """The texture box (x, y, w, h) for integer pixel corners ``lo``/``hi``, clipped to
+    the canvas grown by CLIP_MARGIN of its longer side, and which sides (left, top,
+    right, bottom) were cut. w or h is <= 0 when nothing of it is that close."""
+    m = int(np.ceil(CLIP_MARGIN * max(canvas.width, canvas.height)))
+    x0, y0 = max(int(lo[0]), -m), max(int(lo[1]), -m)
+    x1, y1 = min(int(hi[0]), canvas.width + m), min(int(hi[1]), canvas.height + m)
+    cut = (x0 > lo[0], y0 > lo[1], x1 < hi[0], y1 < hi[1])
+    return (x0, y0, x1 - x0, y1 - y0), cut
+
+
+def _clear_cut_edges(prem: np.ndarray, cut: tuple[bool, bool, bool, bool]) -> None:
+    """Make the cut sides of a clipped texture transparent for MARGIN_PX, as uncut ones
+    are, so sampling past the texture's edge never smears art."""
+    left, top, right, bottom = cut
+    if left:
+        prem[:, :MARGIN_PX] = 0
+    if top:
+        prem[:MARGIN_PX] = 0
+    if right:
+        prem[:, -MARGIN_PX:] = 0
+    if bottom:
+        prem[-MARGIN_PX:] = 0
+
+
+def _mesh_problem(d, rest: State) -> str | None:
+    """Why a drawable's rest mesh cannot be drawn, or None: vertices that are not finite
+    numbers, or triangles naming vertices it does not have."""
+    v = rest.vertices[d.index]
+    if not np.isfinite(v).all() or not np.isfinite(d.uvs).all():
+        return "non-finite vertices"
+    if d.uvs.shape != v.shape or d.triangles.size and (d.triangles.min() < 0 or d.triangles.max() >= v.shape[0]):
+        return "invalid mesh"
+    return None
+
+
 def _texts(source: SourceModel, d) -> list[tuple[str, str]]:
     parts = {p.id: p for p in source.parts}
     out = [("id", d.id)]
@@ -165,6 +206,8 @@ def to_rig(
     name = name or source.path.stem.replace(".model3", "").replace(".model", "")
     rep = ImportReport(name, source.format, source.version, notes=list(source.notes))
     Ws, Hs = source.canvas
+    if not (np.isfinite(Ws) and np.isfinite(Hs) and Ws > 0 and Hs > 0):
+        raise SourceError(f"{source.path}: the model's canvas is {Ws!r} x {Hs!r} pixels")
     S = max(Ws, Hs) / 2.0
     centre = np.array([Ws / 2.0, Hs / 2.0])
     scale = min(1.0, max_size / max(Ws, Hs))
@@ -187,6 +230,8 @@ def to_rig(
             why = "hidden at rest"
         elif not (0 <= d.texture < len(source.textures)):
             why = "texture index out of range"
+        else:
+            why = _mesh_problem(d, rest)
         if why:
             rep.dropped.setdefault(why, []).append(d.id)
         else:
@@ -220,19 +265,24 @@ def to_rig(
     for i in kept:
         d = source.drawables[i]
         p = rig_px(rest.vertices[i])
-        lo = np.floor(p.min(axis=0)).astype(int) - MARGIN_PX
-        hi = np.ceil(p.max(axis=0)).astype(int) + MARGIN_PX
-        box = (int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+        # corners as floats: a claimed extent of 1e30 px must not overflow an int
+        box, cut = clip_box(np.floor(p.min(axis=0)) - MARGIN_PX, np.ceil(p.max(axis=0)) + MARGIN_PX, canvas)
+        if box[2] <= 0 or box[3] <= 0:
+            rep.dropped.setdefault("off canvas", []).append(d.id)
+            continue
         prem = warp(atlas(d.texture), d.uvs, d.triangles, p, box)
         if d.masks:
             cover = np.zeros(prem.shape[:2], np.float32)
             for m in d.masks:
                 md = source.drawables[m]
-                if rest.vertices[m] is None or not (0 <= md.texture < len(source.textures)):
+                if (rest.vertices[m] is None or not (0 <= md.texture < len(source.textures))
+                        or _mesh_problem(md, rest)):
                     continue
                 a = warp(atlas(md.texture), md.uvs, md.triangles, rig_px(rest.vertices[m]), box)[..., 3]
                 cover = cover + a - cover * a
             prem *= (1.0 - cover if d.inverted_mask else cover)[..., None]
+        if any(cut):
+            _clear_cut_edges(prem, cut)
         tex = unpremultiply(prem)
         if tex[..., 3].max() == 0:
             rep.dropped.setdefault("transparent texture", []).append(d.id)
@@ -275,6 +325,8 @@ def to_rig(
             continue
         if cid in {p.id for p in params} or not (sp.max > sp.min):
             continue
+        if not np.isfinite([sp.min, sp.default, sp.max]).all():
+            continue
         params.append(Parameter(cid, sp.min, min(max(sp.default, sp.min), sp.max), sp.max, sp.name))
         src_ids.append(sp.id)
     if vocabulary is not None:
@@ -289,7 +341,9 @@ def to_rig(
         states = [rest if k == par.default else source.state({sid: k}) for k in keys]
         orders = [order_values(rest_index, st, src_of_layer) for st in states]
         for li, si in enumerate(src_of_layer):
-            ok = [kk for kk, st in enumerate(states) if st.vertices[si] is not None]
+            # a mesh the source leaves undefined (or not finite) at a key has no key there
+            ok = [kk for kk, st in enumerate(states)
+                  if st.vertices[si] is not None and np.isfinite(st.vertices[si]).all()]
             offs = np.stack([(states[kk].vertices[si] - rest.vertices[si]) / S for kk in ok])
             op = np.array([states[kk].opacity[si] for kk in ok])
             dr = np.array([orders[kk].get(li, float(li)) for kk in ok])
@@ -327,6 +381,9 @@ def to_rig(
         "blend_modes": blends,
         "dropped": rep.dropped,
     }
+    if not layers:
+        drop = ", ".join(f"{len(v)} {k}" for k, v in sorted(rep.dropped.items()))
+        raise SourceError(f"{source.path}: no drawable gives a visible layer ({drop or 'the model has none'})")
     rig = Rig(canvas, layers, params, tracks, meta)
     rep.layers = len(layers)
     rep.vertices = sum(l.mesh.vertex_count for l in layers)

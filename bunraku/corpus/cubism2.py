@@ -22,19 +22,27 @@ from pathlib import Path
 import numpy as np
 
 from bunraku.corpus.source import (
+    MissingFile,
     SourceDrawable,
     SourceError,
     SourceModel,
     SourceParameter,
     SourcePart,
     State,
+    expect,
+    model_path,
+    optional_list,
     pose_groups,
     pose_reset,
     read_json,
+    read_moc,
     resolve_file,
 )
 
 _BLENDS = {0: "normal", 1: "additive", 2: "multiply"}
+#: model.json fields naming one file that the importer does not read; they are still
+#: checked to stay inside the model's folder.
+_OTHER_FILES = ("physics",)
 
 
 @lru_cache(maxsize=1)
@@ -63,6 +71,49 @@ def _pivot_tables(model_impl):
                 yield dd.pivotMgr
 
 
+def _motion_files(doc: dict, base: Path, model_json: Path) -> list[Path]:
+    """The motion files ``motions: {group: [{file, sound?}, ...]}`` names that exist;
+    every path is checked to stay inside the model's folder."""
+    motions = doc.get("motions")
+    if motions is None:
+        return []
+    expect(motions, dict, f"{model_json}: motions")
+    out = []
+    for name, group in motions.items():
+        field = f"motions.{name}"
+        for i, mo in enumerate(optional_list(motions, name, f"{model_json}: motions.")):
+            expect(mo, dict, f"{model_json}: {field}[{i}]")
+            if mo.get("sound") not in (None, ""):
+                model_path(base, mo["sound"], f"{field}[{i}].sound", model_json)
+            if mo.get("file") is None:
+                continue
+            f = model_path(base, mo["file"], f"{field}[{i}].file", model_json)
+            if f.is_file():
+                out.append(f)
+    return out
+
+
+def _check_other_files(doc: dict, base: Path, model_json: Path) -> None:
+    """Refuse a model whose unread file fields (physics, expressions) point outside its
+    folder or are not file names."""
+    for key in _OTHER_FILES:
+        if doc.get(key) not in (None, ""):
+            model_path(base, doc[key], key, model_json)
+    for i, e in enumerate(optional_list(doc, "expressions", f"{model_json}: ")):
+        expect(e, dict, f"{model_json}: expressions[{i}]")
+        model_path(base, e.get("file"), f"expressions[{i}].file", model_json)
+
+
+def _hit_ids(doc: dict, model_json: Path) -> set[str]:
+    """The ids of ``hit_areas: [{id, name}, ...]``; entries without a string id skipped."""
+    out = set()
+    for i, h in enumerate(optional_list(doc, "hit_areas", f"{model_json}: ")):
+        expect(h, dict, f"{model_json}: hit_areas[{i}]")
+        if isinstance(h.get("id"), str):
+            out.add(h["id"])
+    return out
+
+
 class Cubism2Model(SourceModel):
     """A Cubism 2 model loaded in live2d-py's pure-Python runtime."""
 
@@ -72,13 +123,24 @@ class Cubism2Model(SourceModel):
         if not is_cubism2_json(doc):
             raise SourceError(f"{model_json}: not a Cubism 2 model json (no 'model' .moc entry)")
         base = model_json.parent
-        moc_path = resolve_file(base, doc["model"], "moc file", model_json)
+        moc_path = resolve_file(base, doc["model"], "moc file", model_json, "model")
         textures = [
-            resolve_file(base, t, "texture", model_json) for t in (doc.get("textures") or [])
+            resolve_file(base, t, "texture", model_json, f"textures[{i}]")
+            for i, t in enumerate(optional_list(doc, "textures", f"{model_json}: "))
         ]
         if not textures:
             raise SourceError(f"{model_json}: lists no textures")
-        data = moc_path.read_bytes()
+        _check_other_files(doc, base, model_json)
+        motions = _motion_files(doc, base, model_json)
+        hit = _hit_ids(doc, model_json)
+        pose_path = None
+        notes = []
+        if doc.get("pose") not in (None, ""):
+            try:
+                pose_path = resolve_file(base, doc["pose"], "pose file", model_json, "pose")
+            except MissingFile as e:
+                notes.append(f"pose not applied: {e}")
+        data = read_moc(moc_path)
         if len(data) < 4 or data[:3] != b"moc":
             raise SourceError(f"{moc_path}: not a Cubism 2 .moc file (no 'moc' magic)")
         Live2DModelOpenGL, Id = _runtime()
@@ -140,25 +202,13 @@ class Cubism2Model(SourceModel):
                 )
             )
 
-        notes = []
-        if doc.get("pose"):
-            try:
-                pose_path = resolve_file(base, doc["pose"], "pose file", model_json)
-                groups = pose_groups(read_json(pose_path), "parts_visible", "id", "link")
-                part_index = {p.id: k for k, p in enumerate(parts)}
-                for pid, v in pose_reset(groups).items():
-                    if pid in part_index:
-                        ctx.setPartsOpacity(part_index[pid], v)
-                notes.append(f"pose {pose_path.name} applied")
-            except SourceError as e:
-                notes.append(f"pose not applied: {e}")
-        motions = []
-        for group in (doc.get("motions") or {}).values():
-            for mo in group or []:
-                f = mo.get("file") if isinstance(mo, dict) else None
-                if isinstance(f, str) and (base / f).is_file():
-                    motions.append(base / f)
-        hit = {h["id"] for h in doc.get("hit_areas") or [] if isinstance(h, dict) and "id" in h}
+        if pose_path is not None:
+            groups = pose_groups(read_json(pose_path), "parts_visible", "id", "link", pose_path)
+            part_index = {p.id: k for k, p in enumerate(parts)}
+            for pid, v in pose_reset(groups).items():
+                if pid in part_index:
+                    ctx.setPartsOpacity(part_index[pid], v)
+            notes.append(f"pose {pose_path.name} applied")
         super().__init__(
             path=model_json,
             format="cubism2",

@@ -14,17 +14,26 @@ from pathlib import Path
 import numpy as np
 
 from bunraku.corpus.source import (
+    MissingFile,
     SourceDrawable,
     SourceError,
     SourceModel,
     SourceParameter,
     SourcePart,
     State,
+    expect,
+    model_path,
+    optional_list,
     pose_groups,
     pose_reset,
     read_json,
+    read_moc,
     resolve_file,
 )
+
+#: FileReferences fields naming one file that the importer does not read; they are
+#: still checked to stay inside the model's folder.
+_OTHER_FILES = ("Physics", "UserData")
 
 
 def is_cubism3_json(doc: dict) -> bool:
@@ -41,12 +50,58 @@ def _blend(mode: int, raw: int) -> str:
     return f"cubism5.3:{raw}" if raw else "normal"
 
 
-def _names(doc: dict, key: str) -> dict[str, str]:
-    return {
-        e["Id"]: e.get("Name", "")
-        for e in doc.get(key) or []
-        if isinstance(e, dict) and isinstance(e.get("Id"), str)
-    }
+def _names(doc: dict, key: str, path: Path) -> dict[str, str]:
+    """``{Id: Name}`` of a cdi3.json list (``Parameters``, ``Parts``); entries without a
+    string Id are skipped, a list or name of the wrong type is a SourceError."""
+    out = {}
+    for i, e in enumerate(optional_list(doc, key, f"{path}: ")):
+        expect(e, dict, f"{path}: {key}[{i}]")
+        if isinstance(e.get("Id"), str):
+            out[e["Id"]] = expect(e.get("Name", ""), str, f"{path}: {key}[{i}].Name")
+    return out
+
+
+def _motion_files(refs: dict, base: Path, model_json: Path) -> list[Path]:
+    """The motion files ``FileReferences.Motions`` names that exist (``{group: [{File,
+    Sound?}, ...]}``); every path is checked to stay inside the model's folder."""
+    motions = refs.get("Motions")
+    if motions is None:
+        return []
+    expect(motions, dict, f"{model_json}: FileReferences.Motions")
+    out = []
+    for name, group in motions.items():
+        field = f"FileReferences.Motions.{name}"
+        for i, mo in enumerate(optional_list(motions, name, f"{model_json}: FileReferences.Motions.")):
+            expect(mo, dict, f"{model_json}: {field}[{i}]")
+            if mo.get("Sound") not in (None, ""):
+                model_path(base, mo["Sound"], f"{field}[{i}].Sound", model_json)
+            if mo.get("File") is None:
+                continue
+            f = model_path(base, mo["File"], f"{field}[{i}].File", model_json)
+            if f.is_file():
+                out.append(f)
+    return out
+
+
+def _check_other_files(refs: dict, base: Path, model_json: Path) -> None:
+    """Refuse a model whose unread file fields (physics, user data, expressions) point
+    outside its folder or are not file names."""
+    for key in _OTHER_FILES:
+        if refs.get(key) not in (None, ""):
+            model_path(base, refs[key], f"FileReferences.{key}", model_json)
+    for i, e in enumerate(optional_list(refs, "Expressions", f"{model_json}: FileReferences.")):
+        expect(e, dict, f"{model_json}: FileReferences.Expressions[{i}]")
+        model_path(base, e.get("File"), f"FileReferences.Expressions[{i}].File", model_json)
+
+
+def _hit_ids(doc: dict, model_json: Path) -> set[str]:
+    """The ids of ``HitAreas: [{Id, Name}, ...]``; entries without a string Id skipped."""
+    out = set()
+    for i, h in enumerate(optional_list(doc, "HitAreas", f"{model_json}: ")):
+        expect(h, dict, f"{model_json}: HitAreas[{i}]")
+        if isinstance(h.get("Id"), str):
+            out.add(h["Id"])
+    return out
 
 
 class Cubism3Model(SourceModel):
@@ -61,11 +116,17 @@ class Cubism3Model(SourceModel):
             raise SourceError(f"{model_json}: not a model3.json (no FileReferences.Moc)")
         refs = doc["FileReferences"]
         base = model_json.parent
-        moc_path = resolve_file(base, refs["Moc"], "moc3 file", model_json)
-        textures = [resolve_file(base, t, "texture", model_json) for t in refs.get("Textures") or []]
+        moc_path = resolve_file(base, refs["Moc"], "moc3 file", model_json, "FileReferences.Moc")
+        textures = [
+            resolve_file(base, t, "texture", model_json, f"FileReferences.Textures[{i}]")
+            for i, t in enumerate(optional_list(refs, "Textures", f"{model_json}: FileReferences."))
+        ]
         if not textures:
             raise SourceError(f"{model_json}: lists no textures")
-        data = moc_path.read_bytes()
+        _check_other_files(refs, base, model_json)
+        motions = _motion_files(refs, base, model_json)
+        hit = _hit_ids(doc, model_json)
+        data = read_moc(moc_path)
         if len(data) < 64 or data[:4] != b"MOC3":
             raise SourceError(f"{moc_path}: not a .moc3 file (no MOC3 magic)")
         try:
@@ -76,12 +137,16 @@ class Cubism3Model(SourceModel):
 
         notes: list[str] = []
         cdi: dict = {}
-        if isinstance(refs.get("DisplayInfo"), str):
+        cdi_path = None
+        if refs.get("DisplayInfo") not in (None, ""):
             try:
-                cdi = read_json(resolve_file(base, refs["DisplayInfo"], "display info", model_json))
-            except SourceError as e:
+                cdi_path = resolve_file(base, refs["DisplayInfo"], "display info", model_json,
+                                        "FileReferences.DisplayInfo")
+                cdi = read_json(cdi_path)
+            except MissingFile as e:
                 notes.append(f"display info not read: {e}")
-        pnames, partnames = _names(cdi, "Parameters"), _names(cdi, "Parts")
+        pnames = _names(cdi, "Parameters", cdi_path)
+        partnames = _names(cdi, "Parts", cdi_path)
 
         params = [
             SourceParameter(
@@ -103,15 +168,16 @@ class Cubism3Model(SourceModel):
             for i, pid in enumerate(core.part_ids)
         ]
         self._pose: dict[int, float] = {}
-        if isinstance(refs.get("Pose"), str):
+        if refs.get("Pose") not in (None, ""):
             try:
-                pose_path = resolve_file(base, refs["Pose"], "pose file", model_json)
-                groups = pose_groups(read_json(pose_path), "Groups", "Id", "Link")
+                pose_path = resolve_file(base, refs["Pose"], "pose file", model_json, "FileReferences.Pose")
+            except MissingFile as e:
+                notes.append(f"pose not applied: {e}")
+            else:
+                groups = pose_groups(read_json(pose_path), "Groups", "Id", "Link", pose_path)
                 index = {p: i for i, p in enumerate(core.part_ids)}
                 self._pose = {index[p]: v for p, v in pose_reset(groups).items() if p in index}
                 notes.append(f"pose {pose_path.name} applied")
-            except SourceError as e:
-                notes.append(f"pose not applied: {e}")
         self._rest_part_opacity = core.part_opacities
 
         ds = core.drawables()
@@ -130,15 +196,6 @@ class Cubism3Model(SourceModel):
                     blend=_blend(d.blend_mode, d.blend_mode_raw),
                 )
             )
-        motions = []
-        for group in (refs.get("Motions") or {}).values():
-            for mo in group or []:
-                f = mo.get("File") if isinstance(mo, dict) else None
-                if isinstance(f, str) and (base / f).is_file():
-                    motions.append(base / f)
-        hit = {
-            h["Id"] for h in doc.get("HitAreas") or [] if isinstance(h, dict) and isinstance(h.get("Id"), str)
-        }
         ci = core.canvas_info
         super().__init__(
             path=model_json,

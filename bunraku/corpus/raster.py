@@ -13,13 +13,24 @@ import cv2
 import numpy as np
 
 _SHIFT = 8  # sub-pixel bits for cv2.fillConvexPoly
+#: Pixels per strip where a whole-box step would hold several float temporaries per
+#: pixel: strips bound memory by this, not by the box (results are per pixel, the same).
+_STRIP_PX = 1 << 20
+
+
+def _strips(r0: int, r1: int, width: int):
+    """(start, stop) row ranges covering [r0, r1), about _STRIP_PX pixels each."""
+    step = max(1, _STRIP_PX // max(1, width))
+    for s in range(r0, r1, step):
+        yield s, min(s + step, r1)
 
 
 class Atlas:
     """One atlas image, premultiplied float32, with lazily built halvings."""
 
     def __init__(self, rgba: np.ndarray):
-        a = rgba.astype(np.float32) / 255.0
+        a = rgba.astype(np.float32)
+        a /= 255.0  # in place: one float copy of the atlas in memory, not two
         a[..., :3] *= a[..., 3:4]
         self.levels = [a]
         self.size = (rgba.shape[1], rgba.shape[0])  # (W, H)
@@ -116,12 +127,14 @@ def warp(
     table[1:, 0:2], table[1:, 2] = lin[:, 0], off[:, 0]
     table[1:, 3:5], table[1:, 5] = lin[:, 1], off[:, 1]
     table[1:][~ok] = table[0]
-    coef = table[ids[r0:r1, c0:c1]]  # (h', w', 6)
     xs = np.arange(c0, c1, dtype=np.float32)[None, :]
-    ys = np.arange(r0, r1, dtype=np.float32)[:, None]
-    mapx = coef[..., 0] * xs + coef[..., 1] * ys + coef[..., 2]
-    mapy = coef[..., 3] * xs + coef[..., 4] * ys + coef[..., 5]
-    out[r0:r1, c0:c1] = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    for s0, s1 in _strips(r0, r1, c1 - c0):
+        idx = ids[s0:s1, c0:c1]
+        ys = np.arange(s0, s1, dtype=np.float32)[:, None]
+        mapx = table[idx, 0] * xs + table[idx, 1] * ys + table[idx, 2]
+        mapy = table[idx, 3] * xs + table[idx, 4] * ys + table[idx, 5]
+        out[s0:s1, c0:c1] = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                      borderValue=0)
     return out
 
 
@@ -132,15 +145,17 @@ def unpremultiply(prem: np.ndarray) -> np.ndarray:
     rows, cols = np.nonzero(ink.any(axis=1))[0], np.nonzero(ink.any(axis=0))[0]
     if rows.size == 0:
         return res
-    sub = prem[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
-    a = sub[..., 3:4]
-    out = np.empty(sub.shape, np.float32)
-    np.divide(sub[..., :3], np.maximum(a, 1e-6), out=out[..., :3])
-    out[..., :3] *= a > 1e-6
-    out[..., 3:4] = a
-    out *= 255.0
-    np.clip(out, 0.0, 255.0, out=out)
-    res[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1] = np.rint(out).astype(np.uint8)
+    c0, c1 = cols[0], cols[-1] + 1
+    for s0, s1 in _strips(int(rows[0]), int(rows[-1]) + 1, int(c1 - c0)):
+        sub = prem[s0:s1, c0:c1]
+        a = sub[..., 3:4]
+        out = np.empty(sub.shape, np.float32)
+        np.divide(sub[..., :3], np.maximum(a, 1e-6), out=out[..., :3])
+        out[..., :3] *= a > 1e-6
+        out[..., 3:4] = a
+        out *= 255.0
+        np.clip(out, 0.0, 255.0, out=out)
+        res[s0:s1, c0:c1] = np.rint(out).astype(np.uint8)
     return res
 
 

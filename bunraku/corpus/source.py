@@ -120,6 +120,12 @@ class SourceModel:
         raise NotImplementedError
 
 
+class MissingFile(SourceError):
+    """A file the model json names is not there. Callers treat a missing *optional* file
+    (display info, pose) as a note, as real packages often lack one; every other
+    SourceError refuses the model."""
+
+
 def read_json(path: Path) -> dict:
     """A model-side JSON file as a dict; BOMs and UTF-8 tolerated, errors as SourceError."""
     import json
@@ -130,6 +136,8 @@ def read_json(path: Path) -> dict:
         raise SourceError(f"{path}: cannot read ({e.strerror or e})") from None
     try:
         doc = json.loads(raw.decode("utf-8-sig"))
+    except RecursionError:  # the parser recurses once per level of nesting
+        raise SourceError(f"{path}: invalid JSON (nested too deeply)") from None
     except (UnicodeDecodeError, ValueError) as e:
         raise SourceError(f"{path}: invalid JSON ({e})") from None
     if not isinstance(doc, dict):
@@ -137,42 +145,134 @@ def read_json(path: Path) -> dict:
     return doc
 
 
-def resolve_file(base: Path, rel: str, what: str, model_json: Path) -> Path:
-    """``base / rel``, matched case-insensitively when the exact name is absent (real
-    packages differ in case from their json); SourceError when missing."""
+def show(value: object) -> str:
+    """A JSON value for an error line: its repr, cut short and always on one line."""
+    r = repr(value)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+def expect(value: object, kind: type | tuple[type, ...], where: str) -> object:
+    """``value`` if it is of JSON type ``kind`` (``dict``, ``list``, ``str``), else a
+    SourceError "``where`` is <value>, not <a list>" (``where`` = "file: field")."""
+    if not isinstance(value, kind):
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        want = " or ".join({dict: "an object", list: "a list", str: "a string"}.get(k, k.__name__) for k in kinds)
+        raise SourceError(f"{where} is {show(value)}, not {want}")
+    return value
+
+
+def optional_list(doc: dict, key: str, where: str) -> list:
+    """``doc[key]`` as a list; absent or null is empty; anything else is refused."""
+    v = doc.get(key)
+    return [] if v is None else expect(v, list, f"{where}{key}")
+
+
+def _inside(path: Path, root: Path, where: str, rel: str) -> None:
+    """Refuse ``path`` unless it resolves (symlinks followed) to a place under ``root``."""
+    try:
+        real = path.resolve()
+    except (OSError, RuntimeError):  # a symlink loop, a name the OS refuses
+        raise SourceError(f"{where} {show(rel)} cannot be resolved (a symlink loop or a bad name)") from None
+    if real != root and root not in real.parents:
+        raise SourceError(f"{where} {show(rel)} points outside the model's folder {root}")
+
+
+def model_path(base: Path, rel: object, field: str, model_json: Path) -> Path:
+    """``base / rel`` for the path ``rel`` that field ``field`` of ``model_json`` gives,
+    ``base`` being the model's folder. A model may only name its own files: ``rel`` must
+    be a non-empty relative path string that stays inside ``base`` once ``..`` and
+    symlinks are resolved; otherwise SourceError naming the json and the field. Nothing
+    is read and the file need not exist."""
+    where = f"{model_json}: {field}"
+    expect(rel, str, where)
+    if not rel.strip():
+        raise SourceError(f"{where} is an empty file name")
+    if "\0" in rel:
+        raise SourceError(f"{where} {show(rel)} contains a NUL byte")
+    if Path(rel).is_absolute():
+        raise SourceError(f"{where} {show(rel)} is an absolute path; a model may only name files in its own folder")
     p = base / rel
-    if p.is_file():
-        return p
-    parent = p.parent
-    if parent.is_dir():
-        low = p.name.lower()
-        for q in sorted(parent.iterdir()):
-            if q.name.lower() == low and q.is_file():
-                return q
-    raise SourceError(f"{model_json}: {what} {rel!r} is missing")
+    _inside(p, base.resolve(), where, rel)
+    return p
+
+
+def resolve_file(base: Path, rel: object, what: str, model_json: Path, field: str) -> Path:
+    """The file field ``field`` of ``model_json`` names (see :func:`model_path`), matched
+    case-insensitively when the exact name is absent (real packages differ in case from
+    their json); MissingFile when absent, SourceError when it is not a model file."""
+    p = model_path(base, rel, field, model_json)
+    try:
+        if p.is_file():
+            return p
+        parent = p.parent
+        if parent.is_dir():
+            low = p.name.lower()
+            for q in sorted(parent.iterdir()):
+                if q.name.lower() == low and q.is_file():
+                    # a differently cased twin may be a symlink of its own
+                    _inside(q, base.resolve(), f"{model_json}: {field}", rel)
+                    return q
+    except OSError as e:  # a name too long, a folder we may not list
+        raise SourceError(f"{model_json}: {field} {show(rel)} cannot be read ({e.strerror or e})") from None
+    raise MissingFile(f"{model_json}: {what} {rel!r} is missing")
+
+
+#: The largest moc file read (real ones are at most a few MB: Gantzert's .moc3 is 1.3 MB).
+MAX_MOC_BYTES = 64 << 20
+
+
+def read_moc(path: Path) -> bytes:
+    """A moc file's bytes, its size checked before it is read; SourceError when it is
+    larger than MAX_MOC_BYTES or unreadable."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_MOC_BYTES:
+            raise SourceError(f"{path}: {size:,} bytes, larger than any moc ({MAX_MOC_BYTES:,} at most)")
+        return path.read_bytes()
+    except OSError as e:
+        raise SourceError(f"{path}: cannot read ({e.strerror or e})") from None
+
+
+#: Atlases of real models are up to 8192 x 8192 (Mao, Ren); more is refused before
+#: decoding. Above the tool's MAX_PIXELS because an atlas is read once and sampled, not
+#: composited whole.
+MAX_ATLAS_PIXELS = 8192 * 8192
 
 
 def load_atlas(path: Path) -> np.ndarray:
-    """An atlas PNG as (H, W, 4) uint8 straight alpha; SourceError when unreadable."""
-    from PIL import Image
+    """An atlas image as (H, W, 4) uint8 straight alpha, read through the tool's one
+    image reader with the atlas pixel limit; SourceError when unreadable or too large."""
+    from bunraku.images import read_rgba
 
     try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGBA"))
-    except Exception as e:  # Pillow raises many types for broken files
-        raise SourceError(f"{path}: unreadable texture ({type(e).__name__}: {e})") from None
+        return read_rgba(path, f"{path}: texture", max_pixels=MAX_ATLAS_PIXELS)
+    except SourceError:
+        raise
+    except UserError as e:
+        raise SourceError(str(e)) from None
 
 
-def pose_groups(doc: dict, key_groups: str, key_id: str, key_link: str) -> list[list[tuple[str, list[str]]]]:
-    """Pose-file groups as [[(part id, [linked part ids]), ...], ...]."""
+def pose_groups(doc: dict, key_groups: str, key_id: str, key_link: str,
+                path: Path) -> list[list[tuple[str, list[str]]]]:
+    """Pose-file groups as [[(part id, [linked part ids]), ...], ...]. Cubism 3+:
+    ``Groups: [[{Id, Link}, ...], ...]``; Cubism 2: ``parts_visible: [{group: [{id,
+    link}, ...]}, ...]``. A group or entry of the wrong type is a SourceError naming
+    ``path`` and the field."""
     out = []
-    for g in doc.get(key_groups) or []:
+    for gi, g in enumerate(optional_list(doc, key_groups, f"{path}: ")):
+        field = f"{key_groups}[{gi}]"
         if isinstance(g, dict):  # Cubism 2: {"group": [...]}
-            g = g.get("group") or []
+            field += ".group"
+            g = optional_list(g, "group", f"{path}: {key_groups}[{gi}].")
+        expect(g, list, f"{path}: {field}")
         grp = []
-        for e in g:
-            if isinstance(e, dict) and isinstance(e.get(key_id), str):
-                grp.append((e[key_id], [x for x in (e.get(key_link) or []) if isinstance(x, str)]))
+        for ei, e in enumerate(g):
+            expect(e, dict, f"{path}: {field}[{ei}]")
+            pid = expect(e.get(key_id), str, f"{path}: {field}[{ei}].{key_id}")
+            links = optional_list(e, key_link, f"{path}: {field}[{ei}].")
+            for li, x in enumerate(links):
+                expect(x, str, f"{path}: {field}[{ei}].{key_link}[{li}]")
+            grp.append((pid, list(links)))
         if grp:
             out.append(grp)
     return out
