@@ -23,6 +23,11 @@ from pathlib import Path
 
 from bunraku.errors import UserError
 
+#: ``--max-size`` bounds: below 16 px a rig canvas holds no usable art; above 4096 px
+#: the canvas would exceed the tool's pixel limit (``bunraku.images.MAX_PIXELS``).
+MAX_SIZE_RANGE = (16, 4096)
+
+
 def _corpus_group(subparsers) -> argparse._SubParsersAction:
     # kept on the subparsers object itself: a registry keyed by id() handed a dead
     # parser's group to a new parser that happened to reuse its id
@@ -85,6 +90,9 @@ def _import(args) -> int:
     from bunraku.rig.bundle import BundleError, save
     from bunraku.rig.parameters import VOCAB_8, VOCAB_24
 
+    lo, hi = MAX_SIZE_RANGE
+    if not lo <= args.max_size <= hi:
+        raise UserError(f"--max-size {args.max_size}: the rig canvas's longer side must be {lo} to {hi} pixels")
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise UserError(f"{out}: exists and is not a directory")

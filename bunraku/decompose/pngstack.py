@@ -21,7 +21,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from bunraku.decompose.crop import crop_to_alpha
 from bunraku.rig.bundle import encode_png, write_tree_atomic
@@ -29,6 +28,7 @@ from bunraku.decompose.limits import check_size
 from bunraku.decompose.names import classify
 from bunraku.decompose.stack import LayerStack, StackLayer
 from bunraku.errors import UserError
+from bunraku.images import read_rgba
 from bunraku.rig.taxonomy import SUBCLASSES
 
 MANIFEST = "stack.json"
@@ -42,16 +42,27 @@ def _natural_key(name: str) -> list:
 
 
 def read_png_rgba(path: Path) -> np.ndarray:
-    """An image file as (h, w, 4) uint8 straight alpha; one-line UserError when it is not
-    a readable image."""
+    """An image file as (h, w, 4) uint8 straight alpha, through the tool's one image
+    reader (its pixel limit checked from the header, before decoding); one-line
+    UserError when it is not a readable image. A layer may be as small as 1x1."""
+    return read_rgba(path, str(path), min_side=1)
+
+
+def _member(folder: Path, name: object, where: str) -> Path:
+    """``folder / name`` for a file name that stays inside ``folder`` once ``..`` and
+    symlinks are resolved; UserError naming ``where`` otherwise (a stack reads only its
+    own files)."""
+    if not isinstance(name, str) or not name or "\0" in name:
+        raise UserError(f"{where}: {name!r} is not a file name")
+    p = folder / name
+    root = folder.resolve()
     try:
-        with Image.open(path) as im:
-            im.load()
-            if im.mode in ("CMYK", "I;16", "I", "F"):
-                im = im.convert("RGB")
-            return np.array(im.convert("RGBA"))
-    except (OSError, ValueError, Image.DecompressionBombError) as e:
-        raise UserError(f"{path}: not a readable image ({e})") from None
+        real = p.resolve()
+    except (OSError, RuntimeError):
+        raise UserError(f"{where}: {name!r} cannot be resolved (a symlink loop or a bad name)") from None
+    if root not in real.parents:
+        raise UserError(f"{where}: {name!r} is outside the folder {root}")
+    return p
 
 
 def load_png_folder(folder: str | Path) -> LayerStack:
@@ -60,7 +71,7 @@ def load_png_folder(folder: str | Path) -> LayerStack:
     if (folder / MANIFEST).is_file():
         return _load_manifest(folder)
     entries = _order(folder)
-    images = [(name, read_png_rgba(folder / name), pos) for name, pos in entries]
+    images = [(name, read_png_rgba(_member(folder, name, str(folder))), pos) for name, pos in entries]
     placed = [(name, im, pos or (0, 0)) for name, im, pos in images]
     width = max(x + im.shape[1] for _, im, (x, _y) in placed)
     height = max(y + im.shape[0] for _, im, (_x, y) in placed)
@@ -99,13 +110,17 @@ def _order(folder: Path) -> list[tuple[str, tuple[int, int] | None]]:
             raise UserError(f"{folder}: no PNG files, {ORDER} or {MANIFEST} in this folder")
         return [(n, None) for n in names]
     out = []
-    for lineno, raw in enumerate(order.read_text(encoding="utf-8").splitlines(), 1):
+    try:
+        text = order.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{order}: not a readable UTF-8 text file ({e})") from None
+    for lineno, raw in enumerate(text.splitlines(), 1):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
         m = re.fullmatch(r"(.+?)(?:\s+(-?\d+)\s+(-?\d+))?", line)
         name, x, y = m.group(1), m.group(2), m.group(3)
-        if not (folder / name).is_file():
+        if not _member(folder, name, f"{order}:{lineno}").is_file():
             raise UserError(f"{order}:{lineno}: {name!r} is not a file in {folder}")
         out.append((name, (int(x), int(y)) if x is not None else None))
     if not out:
@@ -117,14 +132,14 @@ def _load_manifest(folder: Path) -> LayerStack:
     path = folder / MANIFEST
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
-        if doc.get("format") != FORMAT or doc.get("version") != VERSION:
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT or doc.get("version") != VERSION:
             raise UserError(f"{path}: not a {FORMAT} version {VERSION} manifest")
         width, height = int(doc["width"]), int(doc["height"])
         check_size(str(path), width, height)
         layers = []
         for i, entry in enumerate(doc["layers"]):
             where = f"{path}: layers[{i}]"
-            texture = read_png_rgba(folder / entry["file"])
+            texture = read_png_rgba(_member(folder, entry["file"], f"{where}.file"))
             box = tuple(int(v) for v in entry["box"])
             if len(box) != 4 or (box[3], box[2]) != texture.shape[:2]:
                 raise UserError(f"{where}.box {list(box)} disagrees with {entry['file']} "
@@ -134,8 +149,9 @@ def _load_manifest(folder: Path) -> LayerStack:
             layers.append(StackLayer(str(entry["name"]), entry["cls"], texture, box,
                                      static=bool(entry.get("static", False)),
                                      part=str(entry.get("part", ""))))
-    except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
-        raise UserError(f"{path}: malformed manifest ({type(e).__name__}: {e})") from None
+    except (KeyError, TypeError, ValueError, json.JSONDecodeError, RecursionError, OSError) as e:
+        detail = str(e).splitlines()[0] if str(e) else ""
+        raise UserError(f"{path}: malformed manifest ({type(e).__name__}: {detail})") from None
     if not layers:
         raise UserError(f"{path}: lists no layers")
     return LayerStack(width, height, layers, source=str(doc.get("source", folder)),
