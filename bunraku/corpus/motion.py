@@ -16,6 +16,28 @@ import numpy as np
 
 from bunraku.corpus.source import SourceError
 
+#: Frame rates and lengths a motion may have (real ones: 30 fps, seconds long). A motion
+#: is sampled into one array per curve, so its frame count bounds memory and time.
+MAX_FPS = 1000.0
+MAX_FRAMES = 100_000
+
+
+def _fps(value: object, path: Path) -> float:
+    """A frame rate as a float in (0, MAX_FPS]; SourceError otherwise."""
+    try:
+        fps = float(value)
+    except (TypeError, ValueError):
+        raise SourceError(f"{path}: bad frame rate {value!r}") from None
+    if not 0.0 < fps <= MAX_FPS:  # also refuses NaN
+        raise SourceError(f"{path}: frame rate {fps!r} is outside (0, {MAX_FPS:g}]")
+    return fps
+
+
+def _finite(values: np.ndarray, path: Path, what: str) -> np.ndarray:
+    if not np.isfinite(values).all():
+        raise SourceError(f"{path}: {what} holds a value that is not a finite number")
+    return values
+
 
 @dataclass
 class Motion:
@@ -43,15 +65,13 @@ def load_mtn(path: Path) -> Motion:
         if not sep:
             continue
         if key == "$fps":
-            try:
-                fps = float(val)
-            except ValueError:
-                raise SourceError(f"{path}: bad $fps {val!r}") from None
+            fps = _fps(val, path)
         elif not key.startswith("$") and not key.startswith("VISIBLE:") and ":" not in key:
             try:
                 curves[key] = np.array([float(v) for v in val.split(",") if v.strip()], np.float64)
             except ValueError:
                 raise SourceError(f"{path}: bad values for {key}") from None
+            _finite(curves[key], path, key)
     return Motion(Path(path).name, fps, {k: v for k, v in curves.items() if v.size})
 
 
@@ -105,17 +125,30 @@ def sample_segments(seg: list[float], times: np.ndarray) -> np.ndarray:
 def load_motion3(path: Path) -> Motion:
     from bunraku.corpus.source import read_json
 
-    doc = read_json(Path(path))
+    path = Path(path)
+    doc = read_json(path)
     meta = doc.get("Meta") or {}
+    if not isinstance(meta, dict):
+        raise SourceError(f"{path}: Meta is not an object")
+    fps = _fps(meta.get("Fps") or 30.0, path)
     try:
-        fps = float(meta.get("Fps") or 30.0)
         duration = float(meta.get("Duration") or 0.0)
+    except (TypeError, ValueError):
+        raise SourceError(f"{path}: Meta.Duration {meta.get('Duration')!r} is not a number") from None
+    if not 0.0 <= duration * fps <= MAX_FRAMES:  # also refuses NaN
+        raise SourceError(f"{path}: Meta.Duration {duration!r} s at {fps:g} fps is not 0 to {MAX_FRAMES:,} frames")
+    curve_list = doc.get("Curves") or []
+    if not isinstance(curve_list, list):
+        raise SourceError(f"{path}: Curves is not a list")
+    try:
         times = np.arange(0.0, duration + 1e-9, 1.0 / fps)
         curves = {}
-        for c in doc.get("Curves") or []:
+        for i, c in enumerate(curve_list):
+            if not isinstance(c, dict):
+                raise SourceError(f"{path}: Curves[{i}] is not an object")
             if c.get("Target") == "Parameter" and isinstance(c.get("Id"), str):
-                curves[c["Id"]] = sample_segments(c["Segments"], times)
-    except (TypeError, ValueError, IndexError, KeyError) as e:
+                curves[c["Id"]] = _finite(sample_segments(c["Segments"], times), path, f"Curves[{i}]")
+    except (TypeError, ValueError, IndexError, KeyError, OverflowError) as e:
         raise SourceError(f"{path}: malformed motion3 curves ({type(e).__name__}: {e})") from None
     return Motion(Path(path).name, fps, curves)
 
