@@ -442,3 +442,15 @@ def test_stack_manifest_errors_are_one_line(doc, expect, tmp_path, secret, capsy
     folder = _layers(tmp_path / "layers")
     (folder / "stack.json").write_text(json.dumps(doc))
     assert expect in _user_error(capsys, ["decompose", folder, "-o", tmp_path / "out"])
+
+
+def test_cubism2_moc_that_breaks_the_runtime_is_one_line(wanko, tmp_path, capsys):
+    # one float of wanko.moc set to NaN: the moc loads, live2d-py's update() then fails
+    model = _copy(wanko.parent, tmp_path / "wanko") / wanko.name
+    moc = next(model.parent.rglob("wanko.moc"))
+    b = bytearray(moc.read_bytes())
+    assert b[79532:79536] == bytes.fromhex("ac3f3d70")
+    b[79532:79536] = b"\xff" * 4
+    moc.write_bytes(bytes(b))
+    line = _skipped(capsys, model, tmp_path / "out")
+    assert f"{moc}: truncated or corrupt moc (the runtime failed: ValueError" in line

@@ -30,6 +30,8 @@ from bunraku.corpus.source import (
     SourcePart,
     State,
     expect,
+    first_line,
+    is_file,
     model_path,
     optional_list,
     pose_groups,
@@ -88,7 +90,7 @@ def _motion_files(doc: dict, base: Path, model_json: Path) -> list[Path]:
             if mo.get("file") is None:
                 continue
             f = model_path(base, mo["file"], f"{field}[{i}].file", model_json)
-            if f.is_file():
+            if is_file(f):
                 out.append(f)
     return out
 
@@ -154,12 +156,11 @@ class Cubism2Model(SourceModel):
                 msg = f"unknown moc version {data[3]} ({msg})"
             raise SourceError(f"{moc_path}: {msg}") from None
         except Exception as e:  # a truncated or corrupt moc breaks the reader anywhere
-            raise SourceError(
-                f"{moc_path}: truncated or corrupt moc ({type(e).__name__}: {e})"
-            ) from None
+            raise SourceError(f"{moc_path}: truncated or corrupt moc ({first_line(e)})") from None
         mi = m.getModelImpl()
         ctx = m.getModelContext()
         self._ctx = ctx
+        self._moc_path = moc_path
 
         keys: dict[str, set[float]] = {}
         for mgr in _pivot_tables(mi):
@@ -230,8 +231,12 @@ class Cubism2Model(SourceModel):
         ctx = self._ctx
         for pid, v in values.items():
             ctx.setParamFloat(self._param_index[pid], v)
-        with contextlib.redirect_stdout(io.StringIO()):
-            ctx.update()
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                ctx.update()
+        except Exception as e:  # a corrupt moc that loaded can still break the runtime anywhere
+            raise SourceError(f"{self._moc_path}: truncated or corrupt moc (the runtime failed: "
+                              f"{first_line(e)})") from None
         n = len(ctx.drawDataList)
         verts: list[np.ndarray | None] = []
         opacity = np.zeros(n)

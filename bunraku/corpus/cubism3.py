@@ -22,6 +22,7 @@ from bunraku.corpus.source import (
     SourcePart,
     State,
     expect,
+    is_file,
     model_path,
     optional_list,
     pose_groups,
@@ -78,7 +79,7 @@ def _motion_files(refs: dict, base: Path, model_json: Path) -> list[Path]:
             if mo.get("File") is None:
                 continue
             f = model_path(base, mo["File"], f"{field}[{i}].File", model_json)
-            if f.is_file():
+            if is_file(f):
                 out.append(f)
     return out
 

@@ -145,6 +145,12 @@ def read_json(path: Path) -> dict:
     return doc
 
 
+def first_line(e: BaseException) -> str:
+    """An exception as ``Type: first line of its message``, for one-line errors."""
+    msg = str(e).strip()
+    return f"{type(e).__name__}: {msg.splitlines()[0]}" if msg else type(e).__name__
+
+
 def show(value: object) -> str:
     """A JSON value for an error line: its repr, cut short and always on one line."""
     r = repr(value)
@@ -194,6 +200,14 @@ def model_path(base: Path, rel: object, field: str, model_json: Path) -> Path:
     p = base / rel
     _inside(p, base.resolve(), where, rel)
     return p
+
+
+def is_file(path: Path) -> bool:
+    """``path.is_file()``, False where the OS refuses the name (too long, say)."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
 
 
 def resolve_file(base: Path, rel: object, what: str, model_json: Path, field: str) -> Path:
