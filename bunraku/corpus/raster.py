@@ -16,6 +16,8 @@ _SHIFT = 8  # sub-pixel bits for cv2.fillConvexPoly
 #: Pixels per strip where a whole-box step would hold several float temporaries per
 #: pixel: strips bound memory by this, not by the box (results are per pixel, the same).
 _STRIP_PX = 1 << 20
+#: Side of the square tiles a layer is sampled in (see :func:`warp`).
+_TILE = 1024
 
 
 def _strips(r0: int, r1: int, width: int):
@@ -25,32 +27,97 @@ def _strips(r0: int, r1: int, width: int):
         yield s, min(s + step, r1)
 
 
+def _premultiplied(rgba: np.ndarray) -> np.ndarray:
+    """uint8 straight RGBA -> float32 premultiplied in [0, 1] (the same values for any
+    crop of the image as for the whole)."""
+    a = rgba.astype(np.float32)
+    a /= 255.0  # in place: one float copy, not two
+    a[..., :3] *= a[..., 3:4]
+    return a
+
+
 class Atlas:
-    """One atlas image, premultiplied float32, with lazily built halvings."""
+    """One atlas image, premultiplied float32, with lazily built halvings.
+
+    Level 0 stays the decoded uint8 (an 8192^2 atlas: 256 MiB, where float32 would be
+    1 GiB) and is converted only region by region (:meth:`region`); level 1 is built from
+    it in row strips when both sides are even (an exact halving averages 2x2 blocks, so
+    the strips give the same pixels as the whole), coarser levels from the level above.
+    """
 
     def __init__(self, rgba: np.ndarray):
-        a = rgba.astype(np.float32)
-        a /= 255.0  # in place: one float copy of the atlas in memory, not two
-        a[..., :3] *= a[..., 3:4]
-        self.levels = [a]
+        self._rgba = rgba  # (H, W, 4) uint8 straight alpha: level 0
+        self.levels: list[np.ndarray | None] = [None]  # float32 levels; [0] is never built
         self.size = (rgba.shape[1], rgba.shape[0])  # (W, H)
         self._sat: dict[int, np.ndarray] = {}
 
     def coverage_table(self, k: int) -> np.ndarray:
         """Summed-area table of (alpha > 0) at level ``k``, (h+1, w+1) int32."""
         if k not in self._sat:
-            img = self.level(k)
-            self._sat[k] = cv2.integral((img[..., 3] > 0).astype(np.uint8))
+            alpha = self._rgba[..., 3] if k == 0 else self.level(k)[..., 3]
+            self._sat[k] = cv2.integral((alpha > 0).astype(np.uint8))
         return self._sat[k]
 
-    def level(self, k: int) -> np.ndarray:
+    def available(self, k: int) -> int:
+        """The level used for a request of ``k``: ``k``, or the coarsest there is (a
+        level is built while both sides of the one above are at least 2)."""
         while len(self.levels) <= k:
-            src = self.levels[-1]
-            h, w = src.shape[:2]
+            h, w = self.shape(len(self.levels) - 1)
             if min(h, w) < 2:
                 break
-            self.levels.append(cv2.resize(src, (w // 2, h // 2), interpolation=cv2.INTER_AREA))
-        return self.levels[min(k, len(self.levels) - 1)]
+            self.levels.append(self._halve(len(self.levels) - 1))
+        return min(k, len(self.levels) - 1)
+
+    def shape(self, k: int) -> tuple[int, int]:
+        """(h, w) of built level ``k``."""
+        return self._rgba.shape[:2] if k == 0 else self.levels[k].shape[:2]
+
+    def _halve(self, k: int) -> np.ndarray:
+        h, w = self.shape(k)
+        if k > 0:
+            return cv2.resize(self.levels[k], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+        if h % 2 or w % 2:  # not an exact halving: the filter spans strip borders
+            return cv2.resize(_premultiplied(self._rgba), (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+        out = np.empty((h // 2, w // 2, 4), np.float32)
+        step = max(2, (_STRIP_PX // max(1, w)) & ~1)
+        for r in range(0, h, step):
+            src = _premultiplied(self._rgba[r : r + step])
+            out[r // 2 : (r + src.shape[0]) // 2] = cv2.resize(
+                src, (w // 2, src.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        return out
+
+    def region(self, k: int, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+        """Level ``k`` (built) over [y0, y1) x [x0, x1), premultiplied float32."""
+        if k == 0:
+            return _premultiplied(self._rgba[y0:y1, x0:x1])
+        return self.levels[k][y0:y1, x0:x1]
+
+    def level(self, k: int) -> np.ndarray:
+        """The whole of level ``k`` (or the coarsest there is), premultiplied float32."""
+        k = self.available(k)
+        return _premultiplied(self._rgba) if k == 0 else self.levels[k]
+
+
+def _sample(atlas: Atlas, k: int, mapx: np.ndarray, mapy: np.ndarray, drawn: np.ndarray) -> np.ndarray:
+    """``cv2.remap`` of atlas level ``k`` at (mapx, mapy) (bilinear, 0 outside), reading
+    only the texels the ``drawn`` pixels reach: the maps are shifted onto that crop by
+    whole texels, which changes no float32 coordinate below 2^24 and so no result."""
+    h, w = mapx.shape
+    th, tw = atlas.shape(k)
+    ok = drawn & np.isfinite(mapx) & np.isfinite(mapy)
+    if not ok.any():
+        return np.zeros((h, w, 4), np.float32)
+    # bilinear reads texels floor(x) and floor(x) + 1 after cv2 rounds x to 1/32 texel;
+    # 3 texels either side cover that
+    x0 = int(np.clip(np.floor(mapx[ok].min()) - 3, 0, tw))
+    x1 = int(np.clip(np.floor(mapx[ok].max()) + 4, 0, tw))
+    y0 = int(np.clip(np.floor(mapy[ok].min()) - 3, 0, th))
+    y1 = int(np.clip(np.floor(mapy[ok].max()) + 4, 0, th))
+    if x1 <= x0 or y1 <= y0:
+        return np.zeros((h, w, 4), np.float32)
+    img = atlas.region(k, x0, y0, x1, y1)
+    return cv2.remap(img, mapx - np.float32(x0), mapy - np.float32(y0), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def _tri_area(p: np.ndarray, tris: np.ndarray) -> float:
@@ -81,9 +148,9 @@ def warp(
     # Pick the atlas level whose texel size is closest to one target pixel.
     area_dst = _tri_area(dst, triangles)
     ratio = np.sqrt(_tri_area(src_px, triangles) / area_dst) if area_dst > 0 else 1.0
-    k = int(max(0, np.floor(np.log2(max(ratio, 1.0)))))
-    img = atlas.level(k)
-    f = (img.shape[1] / W, img.shape[0] / H)
+    k = atlas.available(int(max(0, np.floor(np.log2(max(ratio, 1.0))))))
+    th, tw = atlas.shape(k)
+    f = (tw / W, th / H)
     src = src_px * f
 
     # Triangles over fully transparent atlas texels (their atlas box grown by 2 texels,
@@ -91,7 +158,6 @@ def warp(
     # rectangle the others cover. The result is the same, much faster for big meshes
     # around small art.
     sat = atlas.coverage_table(k)
-    th, tw = img.shape[:2]
     st = src[triangles]  # (T, 3, 2) atlas pixels
     lo = np.clip(np.floor(st.min(axis=1)).astype(np.int64) - 2, 0, [tw, th])
     hi = np.clip(np.ceil(st.max(axis=1)).astype(np.int64) + 3, 0, [tw, th])
@@ -127,14 +193,17 @@ def warp(
     table[1:, 0:2], table[1:, 2] = lin[:, 0], off[:, 0]
     table[1:, 3:5], table[1:, 5] = lin[:, 1], off[:, 1]
     table[1:][~ok] = table[0]
-    xs = np.arange(c0, c1, dtype=np.float32)[None, :]
-    for s0, s1 in _strips(r0, r1, c1 - c0):
-        idx = ids[s0:s1, c0:c1]
+    # Square tiles: the texels one tile reaches have a bounded box however the art is
+    # rotated in the atlas (a row strip of a rotated mesh reaches a diagonal band).
+    for s0, s1 in _strips(r0, r1, min(c1 - c0, _TILE)):
         ys = np.arange(s0, s1, dtype=np.float32)[:, None]
-        mapx = table[idx, 0] * xs + table[idx, 1] * ys + table[idx, 2]
-        mapy = table[idx, 3] * xs + table[idx, 4] * ys + table[idx, 5]
-        out[s0:s1, c0:c1] = cv2.remap(img, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                      borderValue=0)
+        for t0 in range(c0, c1, _TILE):
+            t1 = min(t0 + _TILE, c1)
+            idx = ids[s0:s1, t0:t1]
+            xs = np.arange(t0, t1, dtype=np.float32)[None, :]
+            mapx = table[idx, 0] * xs + table[idx, 1] * ys + table[idx, 2]
+            mapy = table[idx, 3] * xs + table[idx, 4] * ys + table[idx, 5]
+            out[s0:s1, t0:t1] = _sample(atlas, k, mapx, mapy, idx > 0)
     return out
 
 
