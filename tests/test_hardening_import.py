@@ -454,3 +454,13 @@ def test_cubism2_moc_that_breaks_the_runtime_is_one_line(wanko, tmp_path, capsys
     moc.write_bytes(bytes(b))
     line = _skipped(capsys, model, tmp_path / "out")
     assert f"{moc}: truncated or corrupt moc (the runtime failed: ValueError" in line
+
+
+def test_over_long_file_names(simple, tmp_path, capsys):
+    long = "a" * 5000
+    _edit(simple, _set("FileReferences", "Motions", value={"Tap": [{"File": long}]}))
+    rc, lines, err = _import(capsys, simple, "-o", tmp_path / "out")  # a motion that is not there
+    assert rc == 0 and err == "" and "c3-simple: cubism3" in lines[0]
+    _edit(simple, _set("FileReferences", "Textures", value=[long]))
+    line = _skipped(capsys, simple, tmp_path / "out2")
+    assert "FileReferences.Textures[0] 'aaaa" in line and "cannot be read" in line

@@ -31,7 +31,8 @@ from bunraku.corpus.source import (
     State,
     expect,
     first_line,
-    is_file,
+    hit_ids,
+    motion_files,
     model_path,
     optional_list,
     pose_groups,
@@ -73,28 +74,6 @@ def _pivot_tables(model_impl):
                 yield dd.pivotMgr
 
 
-def _motion_files(doc: dict, base: Path, model_json: Path) -> list[Path]:
-    """The motion files ``motions: {group: [{file, sound?}, ...]}`` names that exist;
-    every path is checked to stay inside the model's folder."""
-    motions = doc.get("motions")
-    if motions is None:
-        return []
-    expect(motions, dict, f"{model_json}: motions")
-    out = []
-    for name, group in motions.items():
-        field = f"motions.{name}"
-        for i, mo in enumerate(optional_list(motions, name, f"{model_json}: motions.")):
-            expect(mo, dict, f"{model_json}: {field}[{i}]")
-            if mo.get("sound") not in (None, ""):
-                model_path(base, mo["sound"], f"{field}[{i}].sound", model_json)
-            if mo.get("file") is None:
-                continue
-            f = model_path(base, mo["file"], f"{field}[{i}].file", model_json)
-            if is_file(f):
-                out.append(f)
-    return out
-
-
 def _check_other_files(doc: dict, base: Path, model_json: Path) -> None:
     """Refuse a model whose unread file fields (physics, expressions) point outside its
     folder or are not file names."""
@@ -104,16 +83,6 @@ def _check_other_files(doc: dict, base: Path, model_json: Path) -> None:
     for i, e in enumerate(optional_list(doc, "expressions", f"{model_json}: ")):
         expect(e, dict, f"{model_json}: expressions[{i}]")
         model_path(base, e.get("file"), f"expressions[{i}].file", model_json)
-
-
-def _hit_ids(doc: dict, model_json: Path) -> set[str]:
-    """The ids of ``hit_areas: [{id, name}, ...]``; entries without a string id skipped."""
-    out = set()
-    for i, h in enumerate(optional_list(doc, "hit_areas", f"{model_json}: ")):
-        expect(h, dict, f"{model_json}: hit_areas[{i}]")
-        if isinstance(h.get("id"), str):
-            out.add(h["id"])
-    return out
 
 
 class Cubism2Model(SourceModel):
@@ -133,8 +102,8 @@ class Cubism2Model(SourceModel):
         if not textures:
             raise SourceError(f"{model_json}: lists no textures")
         _check_other_files(doc, base, model_json)
-        motions = _motion_files(doc, base, model_json)
-        hit = _hit_ids(doc, model_json)
+        motions = motion_files(doc.get("motions"), "motions", "file", "sound", base, model_json)
+        hit = hit_ids(doc, "hit_areas", "id", model_json)
         pose_path = None
         notes = []
         if doc.get("pose") not in (None, ""):

@@ -22,7 +22,8 @@ from bunraku.corpus.source import (
     SourcePart,
     State,
     expect,
-    is_file,
+    hit_ids,
+    motion_files,
     model_path,
     optional_list,
     pose_groups,
@@ -58,29 +59,8 @@ def _names(doc: dict, key: str, path: Path) -> dict[str, str]:
     for i, e in enumerate(optional_list(doc, key, f"{path}: ")):
         expect(e, dict, f"{path}: {key}[{i}]")
         if isinstance(e.get("Id"), str):
-            out[e["Id"]] = expect(e.get("Name", ""), str, f"{path}: {key}[{i}].Name")
-    return out
-
-
-def _motion_files(refs: dict, base: Path, model_json: Path) -> list[Path]:
-    """The motion files ``FileReferences.Motions`` names that exist (``{group: [{File,
-    Sound?}, ...]}``); every path is checked to stay inside the model's folder."""
-    motions = refs.get("Motions")
-    if motions is None:
-        return []
-    expect(motions, dict, f"{model_json}: FileReferences.Motions")
-    out = []
-    for name, group in motions.items():
-        field = f"FileReferences.Motions.{name}"
-        for i, mo in enumerate(optional_list(motions, name, f"{model_json}: FileReferences.Motions.")):
-            expect(mo, dict, f"{model_json}: {field}[{i}]")
-            if mo.get("Sound") not in (None, ""):
-                model_path(base, mo["Sound"], f"{field}[{i}].Sound", model_json)
-            if mo.get("File") is None:
-                continue
-            f = model_path(base, mo["File"], f"{field}[{i}].File", model_json)
-            if is_file(f):
-                out.append(f)
+            name = e.get("Name")
+            out[e["Id"]] = "" if name is None else expect(name, str, f"{path}: {key}[{i}].Name")
     return out
 
 
@@ -93,16 +73,6 @@ def _check_other_files(refs: dict, base: Path, model_json: Path) -> None:
     for i, e in enumerate(optional_list(refs, "Expressions", f"{model_json}: FileReferences.")):
         expect(e, dict, f"{model_json}: FileReferences.Expressions[{i}]")
         model_path(base, e.get("File"), f"FileReferences.Expressions[{i}].File", model_json)
-
-
-def _hit_ids(doc: dict, model_json: Path) -> set[str]:
-    """The ids of ``HitAreas: [{Id, Name}, ...]``; entries without a string Id skipped."""
-    out = set()
-    for i, h in enumerate(optional_list(doc, "HitAreas", f"{model_json}: ")):
-        expect(h, dict, f"{model_json}: HitAreas[{i}]")
-        if isinstance(h.get("Id"), str):
-            out.add(h["Id"])
-    return out
 
 
 class Cubism3Model(SourceModel):
@@ -125,8 +95,8 @@ class Cubism3Model(SourceModel):
         if not textures:
             raise SourceError(f"{model_json}: lists no textures")
         _check_other_files(refs, base, model_json)
-        motions = _motion_files(refs, base, model_json)
-        hit = _hit_ids(doc, model_json)
+        motions = motion_files(refs.get("Motions"), "FileReferences.Motions", "File", "Sound", base, model_json)
+        hit = hit_ids(doc, "HitAreas", "Id", model_json)
         data = read_moc(moc_path)
         if len(data) < 64 or data[:4] != b"MOC3":
             raise SourceError(f"{moc_path}: not a .moc3 file (no MOC3 magic)")

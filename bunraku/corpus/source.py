@@ -157,13 +157,14 @@ def show(value: object) -> str:
     return r if len(r) <= 60 else r[:57] + "..."
 
 
-def expect(value: object, kind: type | tuple[type, ...], where: str) -> object:
-    """``value`` if it is of JSON type ``kind`` (``dict``, ``list``, ``str``), else a
+_JSON_TYPES = {dict: "an object", list: "a list", str: "a string"}
+
+
+def expect(value: object, kind: type, where: str) -> object:
+    """``value`` if it is of JSON type ``kind`` (``dict``, ``list`` or ``str``), else a
     SourceError "``where`` is <value>, not <a list>" (``where`` = "file: field")."""
     if not isinstance(value, kind):
-        kinds = kind if isinstance(kind, tuple) else (kind,)
-        want = " or ".join({dict: "an object", list: "a list", str: "a string"}.get(k, k.__name__) for k in kinds)
-        raise SourceError(f"{where} is {show(value)}, not {want}")
+        raise SourceError(f"{where} is {show(value)}, not {_JSON_TYPES[kind]}")
     return value
 
 
@@ -228,7 +229,40 @@ def resolve_file(base: Path, rel: object, what: str, model_json: Path, field: st
                     return q
     except OSError as e:  # a name too long, a folder we may not list
         raise SourceError(f"{model_json}: {field} {show(rel)} cannot be read ({e.strerror or e})") from None
-    raise MissingFile(f"{model_json}: {what} {rel!r} is missing")
+    raise MissingFile(f"{model_json}: {what} {show(rel)} is missing")
+
+
+def motion_files(motions: object, field: str, file_key: str, sound_key: str, base: Path,
+                 model_json: Path) -> list[Path]:
+    """The motion files a model json's ``{group: [{File, Sound?}, ...]}`` (at ``field``;
+    key spelling per format) names and that exist. Every path is checked to stay inside
+    the model's folder; a group or entry of the wrong type is a SourceError."""
+    if motions is None:
+        return []
+    expect(motions, dict, f"{model_json}: {field}")
+    out = []
+    for name in motions:
+        where = f"{field}.{name}"
+        for i, mo in enumerate(optional_list(motions, name, f"{model_json}: {field}.")):
+            expect(mo, dict, f"{model_json}: {where}[{i}]")
+            if mo.get(sound_key) not in (None, ""):
+                model_path(base, mo[sound_key], f"{where}[{i}].{sound_key}", model_json)
+            if mo.get(file_key) is not None:
+                f = model_path(base, mo[file_key], f"{where}[{i}].{file_key}", model_json)
+                if is_file(f):
+                    out.append(f)
+    return out
+
+
+def hit_ids(doc: dict, key: str, id_key: str, model_json: Path) -> set[str]:
+    """The ids of a model json's hit areas (``[{Id, Name}, ...]`` at ``key``); entries
+    without a string id are skipped, a list or entry of the wrong type is refused."""
+    out = set()
+    for i, h in enumerate(optional_list(doc, key, f"{model_json}: ")):
+        expect(h, dict, f"{model_json}: {key}[{i}]")
+        if isinstance(h.get(id_key), str):
+            out.add(h[id_key])
+    return out
 
 
 #: The largest moc file read (real ones are at most a few MB: Gantzert's .moc3 is 1.3 MB).
