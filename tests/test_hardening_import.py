@@ -464,3 +464,21 @@ def test_over_long_file_names(simple, tmp_path, capsys):
     _edit(simple, _set("FileReferences", "Textures", value=[long]))
     line = _skipped(capsys, simple, tmp_path / "out2")
     assert "FileReferences.Textures[0] 'aaaa" in line and "cannot be read" in line
+
+
+@pytest.mark.slow
+def test_atlas_at_the_pixel_limit_stays_under_1_5_gb(simple, tmp_path):
+    # a valid all-black 8192^2 atlas (261 KB): the largest accepted; it peaked at 1.54 GB
+    # when the atlas was held in float32, 1.16 GB with level 0 kept as uint8
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    z = zlib.compressobj(9)
+    rows = b"\0" * (1 + 4 * 8192) * 64
+    idat = b"".join(z.compress(rows) for _ in range(8192 // 64)) + z.flush()
+    ihdr = struct.pack(">IIBBBBB", 8192, 8192, 8, 6, 0, 0, 0)
+    (simple.parent / "simple.1024/texture_00.png").write_bytes(
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+    rc, out, err, peak = _run_limited(["import", simple, "-o", tmp_path / "out"])
+    assert rc == 1 and err == "" and "no drawable gives a visible layer" in out  # black is transparent
+    assert peak < 1.5e9, peak
