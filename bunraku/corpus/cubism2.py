@@ -22,19 +22,30 @@ from pathlib import Path
 import numpy as np
 
 from bunraku.corpus.source import (
+    MissingFile,
     SourceDrawable,
     SourceError,
     SourceModel,
     SourceParameter,
     SourcePart,
     State,
+    expect,
+    first_line,
+    hit_ids,
+    motion_files,
+    model_path,
+    optional_list,
     pose_groups,
     pose_reset,
     read_json,
+    read_moc,
     resolve_file,
 )
 
 _BLENDS = {0: "normal", 1: "additive", 2: "multiply"}
+#: model.json fields naming one file that the importer does not read; they are still
+#: checked to stay inside the model's folder.
+_OTHER_FILES = ("physics",)
 
 
 @lru_cache(maxsize=1)
@@ -63,6 +74,17 @@ def _pivot_tables(model_impl):
                 yield dd.pivotMgr
 
 
+def _check_other_files(doc: dict, base: Path, model_json: Path) -> None:
+    """Refuse a model whose unread file fields (physics, expressions) point outside its
+    folder or are not file names."""
+    for key in _OTHER_FILES:
+        if doc.get(key) not in (None, ""):
+            model_path(base, doc[key], key, model_json)
+    for i, e in enumerate(optional_list(doc, "expressions", f"{model_json}: ")):
+        expect(e, dict, f"{model_json}: expressions[{i}]")
+        model_path(base, e.get("file"), f"expressions[{i}].file", model_json)
+
+
 class Cubism2Model(SourceModel):
     """A Cubism 2 model loaded in live2d-py's pure-Python runtime."""
 
@@ -72,13 +94,24 @@ class Cubism2Model(SourceModel):
         if not is_cubism2_json(doc):
             raise SourceError(f"{model_json}: not a Cubism 2 model json (no 'model' .moc entry)")
         base = model_json.parent
-        moc_path = resolve_file(base, doc["model"], "moc file", model_json)
+        moc_path = resolve_file(base, doc["model"], "moc file", model_json, "model")
         textures = [
-            resolve_file(base, t, "texture", model_json) for t in (doc.get("textures") or [])
+            resolve_file(base, t, "texture", model_json, f"textures[{i}]")
+            for i, t in enumerate(optional_list(doc, "textures", f"{model_json}: "))
         ]
         if not textures:
             raise SourceError(f"{model_json}: lists no textures")
-        data = moc_path.read_bytes()
+        _check_other_files(doc, base, model_json)
+        motions = motion_files(doc.get("motions"), "motions", "file", "sound", base, model_json)
+        hit = hit_ids(doc, "hit_areas", "id", model_json)
+        pose_path = None
+        notes = []
+        if doc.get("pose") not in (None, ""):
+            try:
+                pose_path = resolve_file(base, doc["pose"], "pose file", model_json, "pose")
+            except MissingFile as e:
+                notes.append(f"pose not applied: {e}")
+        data = read_moc(moc_path)
         if len(data) < 4 or data[:3] != b"moc":
             raise SourceError(f"{moc_path}: not a Cubism 2 .moc file (no 'moc' magic)")
         Live2DModelOpenGL, Id = _runtime()
@@ -92,12 +125,11 @@ class Cubism2Model(SourceModel):
                 msg = f"unknown moc version {data[3]} ({msg})"
             raise SourceError(f"{moc_path}: {msg}") from None
         except Exception as e:  # a truncated or corrupt moc breaks the reader anywhere
-            raise SourceError(
-                f"{moc_path}: truncated or corrupt moc ({type(e).__name__}: {e})"
-            ) from None
+            raise SourceError(f"{moc_path}: truncated or corrupt moc ({first_line(e)})") from None
         mi = m.getModelImpl()
         ctx = m.getModelContext()
         self._ctx = ctx
+        self._moc_path = moc_path
 
         keys: dict[str, set[float]] = {}
         for mgr in _pivot_tables(mi):
@@ -140,25 +172,13 @@ class Cubism2Model(SourceModel):
                 )
             )
 
-        notes = []
-        if doc.get("pose"):
-            try:
-                pose_path = resolve_file(base, doc["pose"], "pose file", model_json)
-                groups = pose_groups(read_json(pose_path), "parts_visible", "id", "link")
-                part_index = {p.id: k for k, p in enumerate(parts)}
-                for pid, v in pose_reset(groups).items():
-                    if pid in part_index:
-                        ctx.setPartsOpacity(part_index[pid], v)
-                notes.append(f"pose {pose_path.name} applied")
-            except SourceError as e:
-                notes.append(f"pose not applied: {e}")
-        motions = []
-        for group in (doc.get("motions") or {}).values():
-            for mo in group or []:
-                f = mo.get("file") if isinstance(mo, dict) else None
-                if isinstance(f, str) and (base / f).is_file():
-                    motions.append(base / f)
-        hit = {h["id"] for h in doc.get("hit_areas") or [] if isinstance(h, dict) and "id" in h}
+        if pose_path is not None:
+            groups = pose_groups(read_json(pose_path), "parts_visible", "id", "link", pose_path)
+            part_index = {p.id: k for k, p in enumerate(parts)}
+            for pid, v in pose_reset(groups).items():
+                if pid in part_index:
+                    ctx.setPartsOpacity(part_index[pid], v)
+            notes.append(f"pose {pose_path.name} applied")
         super().__init__(
             path=model_json,
             format="cubism2",
@@ -180,8 +200,12 @@ class Cubism2Model(SourceModel):
         ctx = self._ctx
         for pid, v in values.items():
             ctx.setParamFloat(self._param_index[pid], v)
-        with contextlib.redirect_stdout(io.StringIO()):
-            ctx.update()
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                ctx.update()
+        except Exception as e:  # a corrupt moc that loaded can still break the runtime anywhere
+            raise SourceError(f"{self._moc_path}: truncated or corrupt moc (the runtime failed: "
+                              f"{first_line(e)})") from None
         n = len(ctx.drawDataList)
         verts: list[np.ndarray | None] = []
         opacity = np.zeros(n)
