@@ -62,7 +62,7 @@ def _visible_at_rest(src) -> list[str]:
 
 
 def test_visible_layer_counts(imported):
-    for name, (src, rig, rep) in imported.items():
+    for src, rig, rep in imported.values():
         vis = _visible_at_rest(src)
         transparent = rep.dropped.get("transparent texture", [])
         assert [l.id for l in rig.layers] == [i for i in _rest_order(src) if i in vis and i not in transparent]
@@ -79,7 +79,7 @@ def _rest_order(src) -> list[str]:
 
 
 def test_key_reproduction_cubism2(imported):
-    for name, (src, rig, rep) in imported.items():
+    for name, (src, rig, _rep) in imported.items():
         k = Checker(src, rig).keys()
         assert k.states > 20, name
         assert k.max < 0.01, (name, k)
@@ -97,7 +97,7 @@ def test_key_reproduction_cubism3(samples_dir, folder):
 
 
 def test_parameter_ranges(imported):
-    for name, (src, rig, rep) in imported.items():
+    for src, rig, _rep in imported.values():
         by_canon = {canonical_id(p.id): p for p in src.parameters}
         assert {"ParamAngleX", "ParamEyeLOpen", "ParamMouthOpenY"} <= {p.id for p in rig.parameters}
         for p in rig.parameters:

@@ -324,7 +324,7 @@ def test_preview_sheet(src, rig, tmp_path, capsys):
 
 
 def test_cli_refuses_to_write_an_edit_that_fails_verification(src, tmp_path, capsys, monkeypatch):
-    import bunraku.cli.edit as cmd
+    import bunraku.edit.write as cmd  # the CLI imports edited_files from here when it runs
 
     real = cmd.edited_files
 

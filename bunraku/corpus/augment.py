@@ -26,7 +26,6 @@ from bunraku.rig.model import Layer, Mesh, Parameter, Rig, Track
 from bunraku.rig.parameters import MIRROR_NEGATES, MIRROR_SWAPS, canonical_id
 from bunraku.rig.taxonomy import class_of, mirror_subclass
 
-
 # ------------------------------------------------------------------ mirror
 
 

@@ -13,9 +13,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import os
-import shutil
 import tarfile
-import tempfile
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path

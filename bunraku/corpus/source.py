@@ -13,9 +13,9 @@ Readers live in :mod:`bunraku.corpus.cubism2` and :mod:`bunraku.corpus.cubism3`;
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 

@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from bunraku.decompose.crop import crop_to_alpha
-from bunraku.fsio import check_output, write_tree
-from bunraku.rig.bundle import encode_png
 from bunraku.decompose.limits import check_size
 from bunraku.decompose.names import classify
 from bunraku.decompose.stack import LayerStack, StackLayer
 from bunraku.errors import UserError
+from bunraku.fsio import check_output, write_tree
 from bunraku.images import read_rgba
+from bunraku.rig.bundle import encode_png
 from bunraku.rig.taxonomy import SUBCLASSES
 
 MANIFEST = "stack.json"
