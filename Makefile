@@ -12,6 +12,7 @@ demo: bootstrap
 	@$(PY) -m bunraku.demo
 
 test: bootstrap-test
+	@$(PY) -m ruff check .
 	@$(PY) -m pytest -q
 
 bench: bootstrap
