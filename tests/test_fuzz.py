@@ -1,4 +1,4 @@
-"""The fuzzer's bounded CI sample (issue 21): a fixed-seed run of ``benchmarks/fuzz.py``
+"""The fuzzer's bounded CI sample: a fixed-seed run of ``benchmarks/fuzz.py``
 across every reader, plus hypothesis-generated rig.json mutations through the same
 worker harness. It fails on any crash, hang, memory blow-up, traceback or wrong success,
 naming each finding's reproducer; the unmutated controls must come out clean (no false

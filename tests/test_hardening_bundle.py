@@ -1,5 +1,5 @@
-"""Hostile bundles and arguments for the bundle reader and the pose/render runtime
-(issue 21): each case is a real bundle on disk (the example, mutated) through the real
+"""Hostile bundles and arguments for the bundle reader and the pose/render runtime:
+each case is a real bundle on disk (the example, mutated) through the real
 CLI, and must end in exit 2 with one line on stderr, never a traceback or a wrong success.
 """
 

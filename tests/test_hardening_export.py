@@ -1,5 +1,5 @@
 """Exporters refuse, in one line and with exit code 2, what a loadable rig holds but the
-target format cannot (issue 21); legitimate inputs that used to crash now export.
+target format cannot; legitimate inputs that used to crash now export.
 
 Each rig is the built-in example edited in Python, saved as a real bundle and exported
 through the real CLI (or, for what a bundle cannot carry, passed to the library).

@@ -1,5 +1,5 @@
 """Hostile and careless inputs to ``bunraku import`` (Cubism 2 and 3+) and to the PSD and
-PNG-folder readers (issue 21). Each is refused with one line naming the file and the
+PNG-folder readers. Each is refused with one line naming the file and the
 field (exit 2 for a flag or a decompose input; for import the model is reported as
 skipped and the batch exits 1), nothing outside a model's folder is read, and memory
 stays bounded by the canvas, not by what a file claims."""

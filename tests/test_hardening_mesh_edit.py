@@ -1,4 +1,4 @@
-"""``bunraku mesh`` and ``bunraku edit`` on hostile or careless input (issue 21): images
+"""``bunraku mesh`` and ``bunraku edit`` on hostile or careless input: images
 over the pixel limit or with a decompression bomb in a chunk, 1x1 layers, vertex budgets
 and seeds out of range; an edit that would read through a symbolic link, non-finite
 numbers, meta nested deep, an over-large --replace image, files too large to carry.

@@ -1,4 +1,4 @@
-"""The viewer server under hostile clients and hostile bundles (issue 21, item 7): every
+"""The viewer server under hostile clients and hostile bundles: every
 request re-resolves and re-checks its file (a texture swapped for a link after its first
 fetch is not served), a request without one Host header is 400, half-open and slow-drip
 connections are dropped after the request timeout, concurrent connections are capped,
