@@ -24,7 +24,7 @@ from bunraku.export import psd as psd_mod
 from bunraku.export.cubism import cubism_files
 from bunraku.export.inochi2d import MAX_BINDING_VALUES, inp_bytes, read_inp
 from bunraku.export.plan import MAX_KEYFORM_FLOATS, MAX_LAYER_PARAMETERS
-from bunraku.rig import Canvas, Mesh, Parameter, Track, load, save
+from bunraku.rig import BundleError, Canvas, Mesh, Parameter, Track, load, save
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +58,28 @@ def _export(bundle, fmt, out):
     return ["export", bundle, "--to", fmt, "-o", str(out)]
 
 
+def _refused_by_both(capsys, rig, tmp_path, fmt, *words):
+    """Refused twice over: the exporter refuses the Rig itself (a library caller can hand
+    it one the bundle writer never saw) in one line holding ``words``, writing nothing;
+    and through the CLI, the bundle writer refuses to save it or, if it saves, the
+    export command refuses it."""
+    from bunraku.export import export
+
+    lib = tmp_path / "lib"
+    with pytest.raises(UserError) as e:
+        export(rig, fmt, lib, name="r")
+    assert "\n" not in str(e.value)
+    for w in words:
+        assert w in str(e.value), str(e.value)
+    assert not lib.exists() or not any(lib.iterdir())
+    try:
+        bundle = _bundle(rig, tmp_path)
+    except BundleError:
+        return
+    _refused(capsys, _export(bundle, fmt, tmp_path / "out"), *words)
+    assert not (tmp_path / "out").exists()
+
+
 def _set_layer(rig, i, **changes):
     rig.layers[i] = dataclasses.replace(rig.layers[i], **changes)
 
@@ -81,9 +103,7 @@ def test_vertex_beyond_float32_coordinates(rig, tmp_path, capsys, fmt):
     v = l.mesh.vertices.copy()
     v[0, 0] = 3e38
     _set_layer(rig, 3, mesh=Mesh(v, l.mesh.triangles, l.mesh.uvs))
-    out = tmp_path / "out"
-    _refused(capsys, _export(_bundle(rig, tmp_path), fmt, out), f"layer {l.id!r}", "px")
-    assert not out.exists()
+    _refused_by_both(capsys, rig, tmp_path, fmt, f"layer {l.id!r}", "px")
 
 
 @pytest.mark.parametrize("fmt", ["cubism", "inochi2d"])
@@ -93,8 +113,7 @@ def test_offsets_that_sum_past_float32(rig, tmp_path, capsys, fmt):
         if t.layer == "face":
             t.offsets[:] = 0
             t.offsets[-1, 0, 0] = 3e38
-    _refused(capsys, _export(_bundle(rig, tmp_path), fmt, tmp_path / "out"), "layer 'face'",
-             "track")
+    _refused_by_both(capsys, rig, tmp_path, fmt, "layer 'face'", "track")
 
 
 def test_layer_without_vertices(rig, tmp_path, capsys):
@@ -113,7 +132,7 @@ def test_uvs_aliasing_vertices(rig, tmp_path, capsys):
     mesh = doc["layers"][3]["mesh"]
     mesh["uvs"] = mesh["vertices"]
     (b / "rig.json").write_text(json.dumps(doc))
-    _refused(capsys, _export(str(b), "cubism", tmp_path / "out"), "layer 'neck'", "UV")
+    _refused(capsys, _export(str(b), "cubism", tmp_path / "out"), "layers[3].mesh.uvs")  # the reader refuses it
 
 
 @pytest.mark.parametrize("fmt", ["cubism", "inochi2d"])
@@ -122,8 +141,7 @@ def test_uvs_aliasing_vertices(rig, tmp_path, capsys):
                                         (1.0, 1.00000001, "empty in float32")])
 def test_parameter_ranges_float32_cannot_hold(rig, tmp_path, capsys, fmt, lo, hi, word):
     _set_param(rig, 7, min=lo, default=lo, max=hi)
-    _refused(capsys, _export(_bundle(rig, tmp_path), fmt, tmp_path / "out"),
-             "parameter 'ParamMouthOpenY'", word)
+    _refused_by_both(capsys, rig, tmp_path, fmt, "parameter 'ParamMouthOpenY'", word)
 
 
 def test_parameter_range_not_exact_in_float32_exports(rig, tmp_path, capsys):
@@ -220,16 +238,12 @@ def test_psd_names_outside_mac_roman(rig, tmp_path, capsys):
 def test_psd_box_beyond_int32(rig, tmp_path, capsys):
     l = rig.layers[3]
     _set_layer(rig, 3, box=(2**40, -(2**40), l.box[2], l.box[3]))
-    out = tmp_path / "out"
-    _refused(capsys, _export(_bundle(rig, tmp_path), "psd", out), "layer 'neck'", "2147483647")
-    assert not out.exists()  # refused before the folder is made
+    _refused_by_both(capsys, rig, tmp_path, "psd", "layer 'neck'", "2147483647")
 
 
 def test_psd_canvas_limits(rig, tmp_path, capsys):
     rig.canvas = Canvas(40000, 10)  # few pixels, but wider than any PSD
-    out = tmp_path / "out"
-    _refused(capsys, _export(_bundle(rig, tmp_path), "psd", out), "canvas.width", "30000")
-    assert not out.exists()
+    _refused_by_both(capsys, rig, tmp_path, "psd", "canvas.width", "30000")
     for w, h in ((3073, 4096), (10**30, 640), (2**31, 2**31), (10**400, 640), (float("nan"), 640)):
         rig.canvas = Canvas(w, h)
         with pytest.raises(UserError, match="canvas"):

@@ -230,8 +230,10 @@ def test_edit_on_a_bundle_with_deeply_nested_meta(bundle, tmp_path, capsys):
     doc["meta"] = meta
     (bundle / "rig.json").write_text(json.dumps(doc))
     out = tmp_path / "out.bunraku"
-    assert edit(bundle, out, "--hue", "30") == 0
-    assert "verified" in capsys.readouterr().out
+    # the bundle reader refuses meta nested past its limit before the edit compares anything
+    assert edit(bundle, out, "--hue", "30") == 2
+    one_line_error(capsys, "nested")
+    assert not out.exists()
 
 
 def test_same_tree_is_iterative_and_keeps_the_comparison_rules():
