@@ -742,13 +742,18 @@ def _json_edit(path: Path, fn) -> None:
 
 
 def _parent(doc, keys):
-    """The container holding ``keys[-1]``, or None when an earlier op removed the path."""
+    """The container that holds (or, for an object, may take) ``keys[-1]``; None when an
+    earlier op removed the path."""
     try:
         parent = json_get(doc, keys[:-1])
-        parent[keys[-1]]
     except (KeyError, IndexError, TypeError):
         return None
-    return parent
+    last = keys[-1]
+    if isinstance(parent, dict) and isinstance(last, str):
+        return parent
+    if isinstance(parent, list) and isinstance(last, int) and -len(parent) <= last < len(parent):
+        return parent
+    return None
 
 
 def _set(doc, keys, value):
@@ -762,7 +767,7 @@ def _set(doc, keys, value):
 
 def _del(doc, keys):
     parent = _parent(doc, keys)
-    if parent is not None:
+    if parent is not None and (not isinstance(parent, dict) or keys[-1] in parent):
         del parent[keys[-1]]
     return doc
 

@@ -14,18 +14,20 @@ def _decompose(args) -> int:
     from bunraku.decompose.pngstack import write_stack
 
     check_output(args.output, args.force, kind="stack")
+    how = ""
     if is_layered_input(args.input):
         stack = load_layer_stack(args.input)
     else:
+        # no progress line first: a bad image must end in exactly one error line
         decomposer = make_decomposer(args.decomposer)
-        print(f"decomposing {args.input} with {decomposer.name} ...", file=sys.stderr)
         stack = decompose_image(args.input, decomposer)
+        how = f" by {decomposer.name}"
     for note in stack.notes:
         print(f"note: {note}", file=sys.stderr)
     out = write_stack(stack, args.output, force=args.force)
     static = sum(l.static for l in stack.layers)
     print(f"wrote {out}: {len(stack.layers)} layers ({static} static) on a "
-          f"{stack.width}x{stack.height} canvas")
+          f"{stack.width}x{stack.height} canvas{how}")
     return 0
 
 

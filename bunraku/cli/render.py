@@ -57,13 +57,13 @@ def _loop(args) -> int:
     from tqdm import tqdm
 
     from bunraku.render.gl import check_render_size
-    from bunraku.render.loop import loop_values, render_frames
+    from bunraku.render.loop import MAX_FRAMES, loop_values, render_frames
 
     out = Path(args.output)
     if out.suffix.lower() not in ANIM_FORMATS:
         raise UserError(f"{out}: unsupported animation format {out.suffix!r} (use {', '.join(sorted(ANIM_FORMATS))})")
-    if args.frames < 2:
-        raise UserError(f"--frames {args.frames}: need at least 2")
+    if not 2 <= args.frames <= MAX_FRAMES:
+        raise UserError(f"--frames {args.frames}: need 2 to {MAX_FRAMES:,}")
     # every argument is checked before the bundle is read or a frame rendered
     check_fps(args.fps)
     check_render_size(args.size)
@@ -73,7 +73,6 @@ def _loop(args) -> int:
     rig = load_bundle(args.bundle)
     vals = loop_values(rig, args.param, args.frames, base)
     frames = render_frames(rig, vals, args.size, progress=lambda it: tqdm(it, desc="render", unit="frame"))
-    bg = parse_color(args.background) or (255, 255, 255)
     write_animation(frames, out, fps=args.fps, background=bg, overwrite=args.force)
     print(f"wrote {out} ({len(frames)} frames, {frames[0].shape[1]}x{frames[0].shape[0]})")
     return 0

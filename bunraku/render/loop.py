@@ -13,11 +13,17 @@ from bunraku.rig.pose import Poser, UnknownParameterError
 
 #: A loop keeps every frame in memory (RGBA, 4 bytes a pixel) until it is written.
 MAX_LOOP_BYTES = 4 << 30
+#: Most frames in one loop (seven minutes at 24 fps): the frame list is built before the
+#: byte limit can be checked.
+MAX_FRAMES = 10_000
 
 
 def loop_values(rig: Rig, param: str, frames: int = 24, base: dict[str, float] | None = None) -> list[dict[str, float]]:
     """One cycle rest -> max -> rest -> min -> rest of ``param`` (a sine in time, scaled to
-    each side of the default separately, so asymmetric ranges reach both ends)."""
+    each side of the default separately, so asymmetric ranges reach both ends). ``frames``:
+    2 to ``MAX_FRAMES``."""
+    if not 2 <= frames <= MAX_FRAMES:
+        raise UserError(f"--frames {frames}: need 2 to {MAX_FRAMES:,}")
     poser = Poser(rig)
     values = poser.values(base)
     if param not in values:
