@@ -527,5 +527,11 @@ def test_loop_frames_beyond_memory_are_refused(tmp_path):
     r = _limited(["loop", str(example_bundle_path()), "--param", "ParamAngleX", "-o", str(out),
                   "--frames", "100000"], tmp_path)
     assert r.returncode == 2, r.stderr[-2000:]
+    assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "need 2 to 10,000" in r.stderr
+    assert not out.exists()
+    # within the frame cap, the byte limit still refuses frames that would not fit in memory
+    r = _limited(["loop", str(example_bundle_path()), "--param", "ParamAngleX", "-o", str(out),
+                  "--frames", "10000", "--size", "8192"], tmp_path)
+    assert r.returncode == 2, r.stderr[-2000:]
     assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "above the limit of 4 GiB" in r.stderr
     assert not out.exists()
