@@ -440,7 +440,9 @@ def _psd_plan(rng: random.Random, mclass: str) -> Plan:
             p.fail(f"{c} channels")
     elif mclass == "size":
         v = rng.choice([0, 1, 30001, 300000, 2**31 - 1, 2**32 - 1])
-        off, other = rng.choice([(14, PSD_SIZE[0]), (18, PSD_SIZE[1])])  # height then width
+        # the header holds the height (offset 14), then the width (18): a side's product
+        # with the other side is what the pixel limit sees
+        off, other = rng.choice([(14, PSD_SIZE[1]), (18, PSD_SIZE[0])])
         p.op("patch", "in.psd", off, be("I", v))
         if v == 0 or v > 300000 or v * other > MAX_PIXELS:
             p.fail(f"a canvas side of {v}")
@@ -610,7 +612,9 @@ def _c3_plan(rng: random.Random, mclass: str) -> Plan:
         tex = f"{m}/{refs['Textures'][0]}"
         kind = rng.choice(["tiny", "black", "truncate", "header"])
         if kind == "tiny":
-            p.op("image", tex, {"size": [4, 4], "color": [0, 0, 0, 255]}).fail("a 4x4 atlas")
+            # legitimate if poor (the model names no atlas size to check it against): it
+            # must import or be refused for giving no layer, never crash
+            p.op("image", tex, {"size": [4, 4], "color": [0, 0, 0, 255]})
         elif kind == "black":
             p.op("png_black", tex, 12000, 12000).fail("a 12000x12000 atlas")
         elif kind == "truncate":
