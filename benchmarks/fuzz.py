@@ -343,7 +343,10 @@ def _bundle_plan(rng: random.Random, mclass: str) -> Plan:
         kind = rng.choice(["truncate", "garbage", "bomb", "resize", "jpeg", "16bit", "ztxt", "empty"])
         f = f"in.bunraku/{tex}"
         if kind == "truncate":
-            p.op("truncate_frac", f, rng.random()).fail("a truncated texture")
+            frac = rng.random()
+            p.op("truncate_frac", f, frac)
+            if frac < 0.9:  # a cut past the last chunk's trailer may leave every pixel intact
+                p.fail("a truncated texture")
         elif kind == "garbage":
             p.op("write", f, base64.b64encode(rng.randbytes(300)).decode()).fail("a texture that is no image")
         elif kind == "empty":

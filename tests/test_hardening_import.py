@@ -482,3 +482,13 @@ def test_atlas_at_the_pixel_limit_stays_under_1_5_gb(simple, tmp_path):
     rc, out, err, peak = _run_limited(["import", simple, "-o", tmp_path / "out"])
     assert rc == 1 and err == "" and "no drawable gives a visible layer" in out  # black is transparent
     assert peak < 1.5e9, peak
+
+
+def test_a_moc3_id_that_is_not_utf8_is_one_line(simple, tmp_path, capsys):
+    """Found by the long fuzz run: a byte flip inside an id that the Core's consistency
+    check lets through used to raise UnicodeDecodeError."""
+    moc = simple.with_name("simple.moc3")
+    data = bytearray(moc.read_bytes())
+    data[9349] = 0xE7
+    moc.write_bytes(bytes(data))
+    assert "not UTF-8" in _skipped(capsys, simple, tmp_path / "out")

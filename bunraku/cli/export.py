@@ -10,8 +10,9 @@ from bunraku.cli.args import load_bundle
 from bunraku.errors import UserError
 from bunraku.export import FORMATS
 
-#: Most random poses --verify compares (each one is a Core update and a pose).
-MAX_VERIFY = 100_000
+#: Most random poses --verify compares (each one is a Core update and a pose, about a
+#: millisecond: 10,000 take seconds, not minutes).
+MAX_VERIFY = 10_000
 #: Longest model name: it names files (NAME.physics3.json, the writers' temporary
 #: siblings) that must stay within the usual 255-byte file-name limit.
 MAX_NAME = 200

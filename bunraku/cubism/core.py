@@ -213,7 +213,10 @@ class Drawable:
 
 
 def _ids(ptr, n: int) -> list[str]:
-    return [ptr[i].decode("utf-8") for i in range(n)]
+    try:
+        return [ptr[i].decode("utf-8") for i in range(n)]
+    except UnicodeDecodeError:  # a corrupt moc the consistency check let through
+        raise CoreError("an id in the moc is not UTF-8 text") from None
 
 
 def _floats(ptr, n: int) -> np.ndarray:
