@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -160,3 +162,22 @@ def test_rig_json_mutations_never_crash(runner, case):
     assert res["class"] not in ("crash", "hang", "memory"), (
         f"{res['class']}: {res['reason']}\n    argv {case['argv']}\n    ops {json.dumps(case['ops'][1:])[:600]}\n"
         f"    repro: {folder}")
+
+
+#: Findings of the long runs (seed 2000), replayed from their plans: a corrupt moc3 whose
+#: vertex lies ~1e33 px away made the rasteriser print a NumPy warning, and a damaged
+#: PSD made psd-tools log "Invalid signature", each ahead of the one line a user gets.
+REPLAYED = [{"argv": ["import", "in/simple", "-o", "out/imp", "--max-size", "512"], "ops": [["copy", "c3:simple", "in/simple"], ["json_write", "in/simple/simple.pose3.json", {"Type": "Live2D Pose", "FadeInTime": 0.5, "Groups": [[{"Id": "PARTS_01_BODY", "Link": []}, {"Id": "PARTS_01_NECK", "Link": []}]]}], ["json_set", "in/simple/simple.model3.json", ["FileReferences", "Pose"], "simple.pose3.json"], ["json_del", "in/simple/simple.model3.json", ["FileReferences", "Motions"]], ["patch", "in/simple/simple.moc3", 19244, "11"], ["patch", "in/simple/simple.moc3", 55463, "cd"], ["patch", "in/simple/simple.moc3", 30583, "44"], ["patch", "in/simple/simple.moc3", 58671, "46"], ["patch", "in/simple/simple.moc3", 47725, "40"], ["patch", "in/simple/simple.moc3", 23168, "a2"], ["patch", "in/simple/simple.moc3", 30107, "a6"], ["patch", "in/simple/simple.moc3", 50355, "7e"], ["patch", "in/simple/simple.moc3", 13435, "fc"], ["patch", "in/simple/simple.moc3", 16000, "30"], ["patch", "in/simple/simple.moc3", 39425, "66"], ["patch", "in/simple/simple.moc3", 28631, "4d"]]}, {"argv": ["decompose", "in.psd", "-o", "out/d"], "ops": [["copy", "psd", "in.psd"], ["patch", "in.psd", 85266, "c3a85503"], ["patch", "in.psd", 26134, "3356"], ["patch", "in.psd", 145016, "ad"], ["patch", "in.psd", 178473, "949f"], ["patch", "in.psd", 180692, "b28e5f"], ["patch", "in.psd", 32300, "4e12c75a"], ["patch", "in.psd", 113043, "6015a7"], ["patch", "in.psd", 123484, "b2a4f4"], ["patch", "in.psd", 168751, "d6a7"], ["patch", "in.psd", 48222, "5c3ec4"], ["patch", "in.psd", 102151, "1fe2c7"], ["patch", "in.psd", 136372, "d9d4"], ["patch", "in.psd", 89360, "e6"], ["patch", "in.psd", 4252, "910e"], ["patch", "in.psd", 175569, "c6bd6dda"], ["patch", "in.psd", 187219, "34"]]}]
+
+
+@pytest.mark.parametrize("case", REPLAYED, ids=["moc3-far-vertex", "psd-damaged"])
+def test_long_run_findings_print_one_line_at_most(case, tmp_path):
+    """In a real process (pytest captures warnings and log records in its own), so what a
+    user's terminal shows is what is checked."""
+    root = tmp_path / "case"
+    fuzz.build(case, root)
+    r = subprocess.run([sys.executable, "-m", "bunraku", *case["argv"]], capture_output=True, text=True,
+                       cwd=root, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=120)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode in (1, 2), (r.returncode, err)
+    assert (err == [] if r.returncode == 1 else len(err) == 1 and err[0].startswith("bunraku: error: ")), err

@@ -15,6 +15,7 @@ import numpy as np
 from bunraku.geometry import triangle_cross
 
 _SHIFT = 8  # sub-pixel bits for cv2.fillConvexPoly
+_FAR = float(1 << 20)  # px: beyond any output, within int32 at _SHIFT bits
 #: Pixels per strip where a whole-box step would hold several float temporaries per
 #: pixel: strips bound memory by this, not by the box (results are per pixel, the same).
 _STRIP_PX = 1 << 20
@@ -166,7 +167,9 @@ def warp(
         return out
     # Rasterise triangle ids (id + 1, 0 = empty); OpenCV puts pixel centres at integers.
     ids = np.zeros((h, w), np.int32)
-    fix = np.round((dst - 0.5) * (1 << _SHIFT)).astype(np.int32)
+    # OpenCV's fixed-point coordinates are int32: a corrupt mesh's vertex millions of
+    # pixels away is pulled in to where it still lies far off the output
+    fix = np.round((np.clip(dst, -_FAR, _FAR) - 0.5) * (1 << _SHIFT)).astype(np.int32)
     for t in np.nonzero(inked)[0]:
         cv2.fillConvexPoly(ids, fix[triangles[t]], int(t) + 1, lineType=cv2.LINE_8, shift=_SHIFT)
     rows, cols = np.nonzero(ids.any(axis=1))[0], np.nonzero(ids.any(axis=0))[0]

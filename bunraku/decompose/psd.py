@@ -17,6 +17,8 @@ header whose depth was changed) is refused rather than composited as garbage.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import warnings
 from pathlib import Path
 
@@ -38,13 +40,25 @@ _SKIPPED_KINDS = ("adjustment",)
 MAX_LAYER_PIXELS = 4 * MAX_PIXELS
 
 
+@contextlib.contextmanager
+def _quiet_logger(name: str):
+    """Silence a library's logger for a block: its warnings ("Invalid signature", "Unknown
+    key") would reach stderr through logging's last-resort handler."""
+    log = logging.getLogger(name)
+    level, log.level = log.level, logging.CRITICAL + 1
+    try:
+        yield
+    finally:
+        log.setLevel(level)
+
+
 def load_psd(path: str | Path) -> LayerStack:
     """Read ``path`` (.psd/.psb, RGB or grayscale) into a LayerStack; textures are
     cropped to their alpha box with a ``crop.MARGIN_PX`` margin, boxes in canvas px."""
     path = str(path)
     # psd-tools and Pillow warn (and log) about what they tolerate; errors here are one
     # line, and a decode failure is caught as an error by _check_channels
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _quiet_logger("psd_tools"):
         warnings.simplefilter("ignore")
         try:
             psd = PSDImage.open(path)
