@@ -181,3 +181,23 @@ def test_long_run_findings_print_one_line_at_most(case, tmp_path):
     err = r.stderr.strip().splitlines()
     assert r.returncode in (1, 2), (r.returncode, err)
     assert (err == [] if r.returncode == 1 else len(err) == 1 and err[0].startswith("bunraku: error: ")), err
+
+
+#: A corrupt Cubism 2 moc (seed 2000, case 6504) whose warp deformer claims millions of
+#: points: live2d-py's runtime allocated 2.4 GB before failing.
+CUBISM2_MOC = {"argv": ["import", "in/wanko", "-o", "out/imp", "--max-size", "512"], "ops": [["copy", "c2:wanko", "in/wanko"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 3732, "d4"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 17572, "41"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 18797, "c2"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 12007, "21"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 13663, "ed"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 18668, "19"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 9173, "4b"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 19976, "49"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 560, "75"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 17773, "c1"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 14959, "c9"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 2650, "ff"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 16615, "b1"]]}
+
+
+def test_a_corrupt_cubism2_moc_costs_little_memory(tmp_path):
+    if fuzz.reader_missing("cubism2"):
+        pytest.skip(fuzz.reader_missing("cubism2"))
+    root = tmp_path / "case"
+    fuzz.build(CUBISM2_MOC, root)
+    # the child reports its own peak (RUSAGE_CHILDREN would mix in earlier children)
+    code = ("import resource, sys; from bunraku.cli import main; rc = main(sys.argv[1:]); "
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=open('peak', 'w')); sys.exit(rc)")
+    r = subprocess.run([sys.executable, "-c", code, *CUBISM2_MOC["argv"]], capture_output=True, text=True,
+                       cwd=root, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=120)
+    assert r.returncode == 1 and r.stderr == "" and "corrupt moc" in r.stdout, (r.returncode, r.stdout, r.stderr)
+    peak_mb = int((root / "peak").read_text()) / 1024
+    assert peak_mb < 1536, f"peak RSS {peak_mb:.0f} MB"

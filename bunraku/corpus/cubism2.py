@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
+import resource
 from functools import lru_cache
 from pathlib import Path
 
@@ -46,6 +48,34 @@ _BLENDS = {0: "normal", 1: "additive", 2: "multiply"}
 #: model.json fields naming one file that the importer does not read; they are still
 #: checked to stay inside the model's folder.
 _OTHER_FILES = ("physics",)
+
+
+#: Address space a Cubism 2 moc may take while the runtime loads it: a real one needs a
+#: few MB, but the pure-Python runtime sizes its lists from the moc's own counts, so a
+#: corrupt one asked for 2.4 GB before failing.
+LOAD_HEADROOM = 1 << 30
+
+
+@contextlib.contextmanager
+def _headroom(nbytes: int):
+    """Cap this process's address space at its present size plus ``nbytes`` for a block
+    (an allocation past it raises MemoryError), then restore the limit."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    try:
+        with open("/proc/self/statm") as f:
+            size = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError):
+        yield
+        return
+    cap = size + nbytes
+    if soft != resource.RLIM_INFINITY and soft <= cap:
+        yield  # a tighter limit is already in force
+        return
+    resource.setrlimit(resource.RLIMIT_AS, (cap if hard == resource.RLIM_INFINITY else min(cap, hard), hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
 @lru_cache(maxsize=1)
@@ -117,7 +147,7 @@ class Cubism2Model(SourceModel):
         Live2DModelOpenGL, Id = _runtime()
         log = io.StringIO()
         try:
-            with contextlib.redirect_stdout(log):
+            with contextlib.redirect_stdout(log), _headroom(LOAD_HEADROOM):
                 m = Live2DModelOpenGL.loadModel(data, "", create_renderer=False)
         except RuntimeError as e:
             msg = str(e).strip() or type(e).__name__
