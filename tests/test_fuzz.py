@@ -201,3 +201,29 @@ def test_a_corrupt_cubism2_moc_costs_little_memory(tmp_path):
     assert r.returncode == 1 and r.stderr == "" and "corrupt moc" in r.stdout, (r.returncode, r.stdout, r.stderr)
     peak_mb = int((root / "peak").read_text()) / 1024
     assert peak_mb < 1536, f"peak RSS {peak_mb:.0f} MB"
+
+
+#: A corrupt Cubism 2 moc (seed 1000, case 5256) that widened the runtime's process-wide
+#: draw-order range: every import after it in the same process took 45 s.
+CUBISM2_ORDERS = {"argv": ["import", "in/wanko", "-o", "out/imp", "--max-size", "512"], "ops": [["copy", "c2:wanko", "in/wanko"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 1390, "b8"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 18997, "08"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 586, "79"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 16994, "1d"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 15422, "72"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 13393, "54"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 17108, "d5"], ["patch", "in/wanko/package/assets/moc/wanko.moc", 5513, "01"]]}
+
+
+def test_a_corrupt_cubism2_moc_leaves_the_runtime_as_it_was(tmp_path, capsys):
+    """The draw-order range every later update() loops over is back to what it was."""
+    if fuzz.reader_missing("cubism2"):
+        pytest.skip(fuzz.reader_missing("cubism2"))
+    from live2d.v2.core.draw.idraw_data import IDrawData
+
+    from bunraku.cli import main
+    from bunraku.corpus.cubism2 import MAX_DRAW_ORDER_SPAN
+
+    bad, good = tmp_path / "bad", tmp_path / "good"
+    fuzz.build(CUBISM2_ORDERS, bad)
+    fuzz.build({"ops": [["copy", "c2:wanko", "in/wanko"]]}, good)
+    assert main(["import", str(good / "in" / "wanko"), "-o", str(good / "out" / "a")]) == 0
+    before = IDrawData.totalMinOrder, IDrawData.totalMaxOrder
+    assert main(["import", str(bad / "in" / "wanko"), "-o", str(bad / "out" / "imp")]) == 1
+    assert (IDrawData.totalMinOrder, IDrawData.totalMaxOrder) == before
+    assert before[1] - before[0] <= MAX_DRAW_ORDER_SPAN
+    assert main(["import", str(good / "in" / "wanko"), "-o", str(good / "out" / "b")]) == 0
+    capsys.readouterr()

@@ -78,6 +78,30 @@ def _headroom(nbytes: int):
         resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
+#: Widest draw-order range a Cubism 2 model may claim (the editor's orders run 0 to 1000).
+MAX_DRAW_ORDER_SPAN = 10_000
+
+
+@contextlib.contextmanager
+def _draw_order_range(moc_path: Path):
+    """The runtime keeps one process-wide draw-order range that every loaded moc widens
+    and every later update() loops over: a corrupt moc claiming orders near 2^31 made each
+    import after it take 45 s instead of 0.3. Undo what a failed load widened, and
+    refuse (SourceError) a moc whose orders are out of range."""
+    from live2d.v2.core.draw.idraw_data import IDrawData
+
+    before = IDrawData.totalMinOrder, IDrawData.totalMaxOrder
+    try:
+        yield
+    except BaseException:
+        IDrawData.totalMinOrder, IDrawData.totalMaxOrder = before
+        raise
+    if IDrawData.totalMaxOrder - IDrawData.totalMinOrder > MAX_DRAW_ORDER_SPAN:
+        lo, hi = IDrawData.totalMinOrder, IDrawData.totalMaxOrder
+        IDrawData.totalMinOrder, IDrawData.totalMaxOrder = before
+        raise SourceError(f"{moc_path}: truncated or corrupt moc (draw orders {lo} to {hi})")
+
+
 @lru_cache(maxsize=1)
 def _runtime():
     """live2d-py's Cubism 2 classes, imported with its banner swallowed."""
@@ -147,8 +171,10 @@ class Cubism2Model(SourceModel):
         Live2DModelOpenGL, Id = _runtime()
         log = io.StringIO()
         try:
-            with contextlib.redirect_stdout(log), _headroom(LOAD_HEADROOM):
+            with contextlib.redirect_stdout(log), _headroom(LOAD_HEADROOM), _draw_order_range(moc_path):
                 m = Live2DModelOpenGL.loadModel(data, "", create_renderer=False)
+        except SourceError:
+            raise
         except RuntimeError as e:
             msg = str(e).strip() or type(e).__name__
             if "Unsupported version" in msg:
