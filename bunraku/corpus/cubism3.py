@@ -151,7 +151,10 @@ class Cubism3Model(SourceModel):
                 notes.append(f"pose {pose_path.name} applied")
         self._rest_part_opacity = core.part_opacities
 
-        ds = core.drawables()
+        try:
+            ds = core.drawables()
+        except CoreError as e:
+            raise SourceError(f"{moc_path}: truncated or corrupt moc ({e})") from None
         drawables = []
         for d in ds:
             drawables.append(

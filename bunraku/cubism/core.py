@@ -370,6 +370,8 @@ class CubismModel:
             else:
                 verts = np.zeros((0, 2))
                 uvs = np.zeros((0, 2))
+            if ni % 3:  # a corrupt moc the consistency check let through
+                raise CoreError(f"drawable {self.drawable_ids[i]!r} has {ni} triangle indices, not a multiple of 3")
             tris = (
                 np.ctypeslib.as_array(idx[i], (ni,)).astype(np.int32).reshape(-1, 3)
                 if ni
