@@ -14,13 +14,12 @@ import socket
 import struct
 import threading
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 
 from bunraku.example import example_bundle_path
-from bunraku.viewer.server import ViewerServer
+from bunraku.viewer.server import ViewerServer, running
 
 SECRET = b"secret beside the bundle, never to be served\n"
 
@@ -38,17 +37,8 @@ def bundle(tmp_path) -> Path:
     return b
 
 
-@contextmanager
 def serving(bundle: Path, cls=ViewerServer):
-    s = cls(bundle, "127.0.0.1", 0)
-    t = threading.Thread(target=s.serve_forever, daemon=True)
-    t.start()
-    try:
-        yield s
-    finally:
-        s.shutdown()
-        s.server_close()
-        t.join(10)
+    return running(bundle, "127.0.0.1", 0, server_class=cls)
 
 
 def connect(server: ViewerServer) -> socket.socket:

@@ -45,7 +45,6 @@ def run_export(rig, bundle: str, fmt: str, out: Path, name: str | None = None, f
     """Export and report: the one path for ``bunraku export`` and ``bunraku rig --export``."""
     from bunraku.export import export
 
-    check_args(verify, max_atlases)
     name = _name(bundle, name)
     t0 = time.perf_counter()
     options = {"max_atlases": max_atlases} if fmt == "cubism" else {}

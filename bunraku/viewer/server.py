@@ -453,10 +453,12 @@ def serve(
 
 
 @contextmanager
-def running(bundle: Path, host: str = DEFAULT_HOST, port: int = 0) -> Iterator[ViewerServer]:
-    """A ViewerServer answering on a background thread for the ``with`` block (tests,
-    benchmarks, scripts); port 0 picks a free port (see ``.url``)."""
-    server = ViewerServer(bundle, host, port)
+def running(bundle: Path, host: str = DEFAULT_HOST, port: int = 0,
+            server_class: type[ViewerServer] = ViewerServer) -> Iterator[ViewerServer]:
+    """A ViewerServer (or ``server_class``, a subclass) answering on a background thread
+    for the ``with`` block (tests, benchmarks, scripts); port 0 picks a free port (see
+    ``.url``)."""
+    server = server_class(bundle, host, port)
     t = threading.Thread(target=server.serve_forever, daemon=True)
     t.start()
     try:
