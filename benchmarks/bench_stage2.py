@@ -106,6 +106,19 @@ def main() -> int:
 
     phases = {}
     phases["mesh construction"] = median_time(lambda: rig_from_stack(stack), a.reps, warmup=0)
+    from bunraku.recognize import label_rig, shipped
+
+    def load_recogniser():
+        from bunraku.animate import appearance
+
+        shipped.cache_clear()
+        appearance._ENCODERS.clear()  # the encoder too: a CLI run builds it once
+        shipped()
+
+    phases["load the recogniser, the segmentation network and the encoder"] = median_time(
+        load_recogniser, a.reps, warmup=0)
+    phases["layer recognition (every layer from pixels)"] = median_time(
+        lambda: label_rig(rig, "pixels", skip=static), a.reps, warmup=1)
     feats = FeatureCache(enc).features([l.texture for l in rig.layers])
     phases["appearance features"] = median_time(lambda: FeatureCache(enc).features([l.texture for l in rig.layers]), a.reps, warmup=0)
     char = character_from_rig(rig, "bench", feats, with_records=False)
@@ -121,7 +134,9 @@ def main() -> int:
     # The shipped model has no appearance term (``animate_rig`` runs no encoder for it);
     # the paper-size model below has one.
     app = phases["appearance features"] if ckpt.model.cfg.appearance else 0.0
-    rest = phases["mesh construction"] + phases["write bundle"]
+    # per character, as for the checkpoint: loading the models is once a process (printed apart)
+    load_s = phases.pop("load the recogniser, the segmentation network and the encoder")
+    rest = phases["mesh construction"] + phases["layer recognition (every layer from pixels)"] + phases["write bundle"]
     n = len(passes)
     total = rest + app + phases[f"{n} forward passes (shipped, fp32)"]
     total_bf16 = rest + app + phases[f"{n} forward passes (shipped, bf16)"]
@@ -144,7 +159,9 @@ def main() -> int:
     print(f"| **total, shipped model, bf16** | **{total_bf16:.3f}** |")
     print(f"| total, 5.1 M paper size, fp32 | {big_total:.3f} |")
     print(f"| total, 5.1 M paper size, bf16 | {big_bf16:.3f} |")
-    print(f"\ntarget <= {TARGET_S:.1f} s: fp32 total is {total / TARGET_S:.2f}x the target, "
+    print(f"\nonce a process, not in the totals: loading the recogniser, the segmentation network and the "
+          f"appearance encoder {load_s:.3f} s (and the Stage 2 checkpoint, as before)")
+    print(f"target <= {TARGET_S:.1f} s: fp32 total is {total / TARGET_S:.2f}x the target, "
           f"bf16 {total_bf16 / TARGET_S:.2f}x; the paper's A800 total for its 19-layer character: "
           f"{PAPER_GPU_TOTAL_S} s (ratio to ours fp32 {total / PAPER_GPU_TOTAL_S:.2f}).")
 

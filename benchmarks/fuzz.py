@@ -586,10 +586,11 @@ def _c3_plan(rng: random.Random, mclass: str) -> Plan:
             field_ = "Moc"
         src = {"Textures": refs["Textures"][0], "Moc": refs["Moc"], "DisplayInfo": refs["DisplayInfo"],
                "Pose": f"{name}.pose3.json", "Physics": refs.get("Physics"), "Motions": None}[field_]
-        if field_ == "Motions":  # a motion file outside the folder
+        if field_ == "Motions":  # a motion file outside the folder: skipped unread, the model imports
             p.op("json_write", "outside/m.motion3.json", {"Version": 3, "Meta": {"Duration": 1, "Fps": 30, "Loop": True,
                  "CurveCount": 0, "TotalSegmentCount": 0, "TotalPointCount": 0}, "Curves": []})
             p.op("json_set", mj, ["FileReferences", "Motions"], {"Idle": [{"File": "../../outside/m.motion3.json"}]})
+            return p
         else:
             absolute = rng.random() < 0.4
             target = str(base_path(f"c3:{name}") / src) if absolute else f"../../outside/{Path(src).name}"

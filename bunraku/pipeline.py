@@ -107,15 +107,20 @@ def prepare(path: str | Path, keep_mesh: bool = False) -> Prepared:
 
 
 def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool = False,
-            timings: dict | None = None) -> Rig:
-    """Stage 2: the prepared rig with the checkpoint's keypose tracks (default: the
-    shipped checkpoint). ``timings`` (if given) receives seconds per phase."""
+            timings: dict | None = None, labels: str = "auto") -> Rig:
+    """Stage 2: the prepared rig, its layers labelled (``labels``: ``auto``, ``names`` or
+    ``pixels``, ``bunraku.recognize.label_rig``), with the checkpoint's keypose tracks
+    (default: the shipped checkpoint). ``timings`` (if given) receives seconds per phase."""
     from bunraku.animate.checkpoint import load as load_ckpt
     from bunraku.animate.infer import animate_rig
+    from bunraku.recognize import label_rig
 
     ckpt = load_ckpt(checkpoint)
-    inner: dict = {}
-    rig = animate_rig(prepared.rig, ckpt, prepared.static, keep_tracks=prepared.own_mesh, bf16=bf16,
+    t0 = time.perf_counter()
+    labelled, _ = label_rig(prepared.rig, labels, skip=prepared.static)
+    t1 = time.perf_counter()
+    inner: dict = {"labels": t1 - t0}
+    rig = animate_rig(labelled, ckpt, prepared.static, keep_tracks=prepared.own_mesh, bf16=bf16,
                       timings=inner)
     validate(rig)
     if timings is not None:
@@ -125,9 +130,10 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
 
 def animate_to_bundle(input_path: str | Path, output: str | Path, checkpoint: str | Path | None = None,
                       keep_mesh: bool = False, force: bool = False, bf16: bool = False,
-                      timings: dict | None = None) -> tuple[Rig, list[str]]:
-    """prepare + animate + save the bundle at ``output``; returns the rig and the notes
-    for the user. ``timings`` (if given) receives seconds per phase."""
+                      timings: dict | None = None, labels: str = "auto") -> tuple[Rig, list[str]]:
+    """prepare + animate (``labels``: see ``animate``) + save the bundle at ``output``;
+    returns the rig and the notes for the user. ``timings`` (if given) receives seconds
+    per phase."""
     from bunraku.rig.bundle import save
 
     out = check_output(output, force, kind="bundle")
@@ -135,7 +141,7 @@ def animate_to_bundle(input_path: str | Path, output: str | Path, checkpoint: st
     prepared = prepare(input_path, keep_mesh)
     t1 = time.perf_counter()
     inner: dict = {}
-    rig = animate(prepared, checkpoint, bf16, inner)
+    rig = animate(prepared, checkpoint, bf16, inner, labels)
     t2 = time.perf_counter()
     save(rig, out, overwrite=force)
     t3 = time.perf_counter()

@@ -130,7 +130,6 @@ OUTSIDE_C3 = {
     "absolute texture": (("FileReferences", "Textures"), ["{secret}"], "absolute path"),
     "absolute moc": (("FileReferences", "Moc"), "{moc}", "FileReferences.Moc"),
     "display info": (("FileReferences", "DisplayInfo"), "../../outside/x.cdi3.json", "FileReferences.DisplayInfo"),
-    "motion": (("FileReferences", "Motions"), {"Tap": [{"File": "../x.motion3.json"}]}, "Motions.Tap[0].File"),
     "physics": (("FileReferences", "Physics"), "/etc/passwd", "FileReferences.Physics"),
     "expression": (("FileReferences", "Expressions"), [{"Name": "a", "File": "../../../e.exp3.json"}],
                    "FileReferences.Expressions[0].File"),
@@ -147,6 +146,20 @@ def test_cubism3_paths_outside_the_model_folder_are_refused(case, simple, secret
     line = _skipped(capsys, simple, tmp_path / "out")
     assert f"{simple}: " in line and field in line
     assert "outside the model's folder" in line or "absolute path" in line
+
+
+@pytest.mark.parametrize("path", ["../x.motion3.json", "/mtn/idle.motion3.json"])
+def test_a_motion_outside_the_folder_is_skipped_unread(path, simple, tmp_path, capsys):
+    # real web packages write root-relative motion paths ("/mtn/..."): a rig needs no
+    # motion, so the model imports and the motion is neither read nor kept
+    _edit(simple, _set("FileReferences", "Motions", value={"Tap": [{"File": path}]}))
+    rc, lines, err = _import(capsys, simple, "-o", tmp_path / "out")
+    assert rc == 0 and err == "" and "c3-simple: cubism3" in lines[0]
+    from bunraku.corpus.cubism3 import Cubism3Model
+
+    src = Cubism3Model(simple)
+    assert src.motions == [] and any("motion skipped, not read" in n and "Motions.Tap[0].File" in n
+                                     for n in src.notes)
 
 
 def test_symlinked_texture_pointing_outside_is_refused(simple, secret, tmp_path, capsys):
@@ -168,7 +181,6 @@ def test_texture_symlinked_to_itself_is_one_line(simple, tmp_path, capsys):
     ("textures", ["../../outside/secret.png"], "textures[0]"),
     ("model", "/etc/passwd.moc", "model"),
     ("pose", "../pose.json", "pose"),
-    ("motions", {"idle": [{"file": "../../x.mtn"}]}, "motions.idle[0].file"),
     ("physics", "/etc/passwd", "physics"),
 ])
 def test_cubism2_paths_outside_the_model_folder_are_refused(field, value, expect, wanko, secret, tmp_path, capsys):

@@ -345,3 +345,19 @@ def test_a_real_imported_rig_poses_and_draws_like_python(browser, samples_dir, t
         assert psnr(view, ref, 1.0) >= MIN_PSNR
         page.close()
     assert not page_errors
+
+
+def test_layer_list_shows_where_labels_came_from(browser, tmp_path, page_errors):
+    # an animated bundle records each layer's label source (bunraku animate --labels)
+    rig = load(example_bundle_path())
+    labels = {l.id: {"source": "pixels" if i % 2 else "both", "confidence": 0.5, "pixels": l.cls}
+              for i, l in enumerate(rig.layers)}
+    save(Rig(rig.canvas, rig.layers, rig.parameters, rig.tracks, {**rig.meta, "labels": labels}), tmp_path / "l.bunraku")
+    with running(tmp_path / "l.bunraku") as server:
+        page, _ = viewer(browser, server.url, page_errors)
+        texts = page.eval_on_selector_all("#layers small", "els => els.map((e) => e.textContent)")
+        assert len(texts) == len(rig.layers)
+        assert sum("· pixels 0.50" in t for t in texts) == len(rig.layers) // 2
+        assert sum("· both 0.50" in t for t in texts) == len(rig.layers) - len(rig.layers) // 2
+        assert not page_errors
+        page.close()

@@ -10,7 +10,8 @@ from bunraku.pipeline import animate_to_bundle, export_dir_for, write_preview
 
 
 def _animate(args) -> int:
-    rig, notes = animate_to_bundle(args.input, args.output, args.checkpoint, args.keep_mesh, args.force, args.bf16)
+    rig, notes = animate_to_bundle(args.input, args.output, args.checkpoint, args.keep_mesh, args.force, args.bf16,
+                                   labels=args.labels)
     for n in notes:
         print(f"note: {n}")
     moving = len({t.layer for t in rig.tracks})
@@ -33,7 +34,8 @@ def _rig(args) -> int:
             check_output(export_dir, args.force, kind="cubism")
         elif export_dir.exists() and not args.force:
             raise OutputExistsError(export_dir)
-    rig, notes = animate_to_bundle(args.input, args.output, args.checkpoint, False, args.force, args.bf16)
+    rig, notes = animate_to_bundle(args.input, args.output, args.checkpoint, False, args.force, args.bf16,
+                                   labels=args.labels)
     for n in notes:
         print(f"note: {n}")
     print(f"wrote {args.output} ({len(rig.layers)} layers, {len(rig.tracks)} tracks)")
@@ -54,6 +56,9 @@ def _common(p) -> None:
     p.add_argument("--bf16", action="store_true",
                    help="run the forward passes under bfloat16 autocast (faster on CPUs with bf16 units)")
     p.add_argument("--force", action="store_true", help="replace an existing output")
+    p.add_argument("--labels", choices=("auto", "names", "pixels"), default="auto",
+                   help="where each layer's part comes from: its name where it parses, its pixels otherwise "
+                   "or where they contradict the name strongly (auto, the default); names only; pixels only")
 
 
 def register(sub) -> None:

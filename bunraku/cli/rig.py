@@ -11,8 +11,22 @@ from bunraku.rig import Rig, pose
 from bunraku.rig.bundle import texture_paths
 
 
-def info_dict(rig: Rig, textures: list[str]) -> dict:
-    """The stable ``bunraku info --json`` shape (other tools rely on it)."""
+def recorded_labels(rig: Rig) -> dict:
+    """The well-formed entries of the bundle's ``meta.labels`` (``meta`` is free-form:
+    anything else there is ignored, never trusted)."""
+    labels = rig.meta.get("labels")
+    if not isinstance(labels, dict):
+        return {}
+    return {k: v for k, v in labels.items()
+            if isinstance(v, dict) and v.get("source") in ("name", "pixels", "both")
+            and isinstance(v.get("confidence"), (int, float)) and not isinstance(v.get("confidence"), bool)}
+
+
+def info_dict(rig: Rig, textures: list[str], labels: dict | None = None) -> dict:
+    """The stable ``bunraku info --json`` shape (other tools rely on it). ``labels``:
+    {layer id: {"source", "confidence", "pixels"}} (``bunraku.recognize.label_rig``);
+    default: the bundle's own record of them, if any."""
+    labels = labels if labels is not None else recorded_labels(rig)
     keys: dict[str, set] = {}
     for t in rig.tracks:
         keys.setdefault(t.parameter, set()).update(float(k) for k in t.keys)
@@ -26,7 +40,7 @@ def info_dict(rig: Rig, textures: list[str]) -> dict:
         "layers": [
             {"id": l.id, "name": l.name, "class": l.cls, "part": l.part,
              "vertex_count": l.mesh.vertex_count, "triangle_count": l.mesh.triangle_count,
-             "box": list(l.box), "texture": textures[i]}
+             "box": list(l.box), "texture": textures[i], "label": labels.get(l.id)}
             for i, l in enumerate(rig.layers)
         ],
         "tracks": len(rig.tracks),
@@ -36,7 +50,14 @@ def info_dict(rig: Rig, textures: list[str]) -> dict:
 
 def _info(args) -> int:
     rig = load_bundle(args.bundle)
-    d = info_dict(rig, texture_paths(args.bundle))
+    labels = recorded_labels(rig)
+    if not labels:
+        # never labelled by `animate`: show what `animate --labels auto` would choose
+        from bunraku.recognize import label_rig
+
+        rig, _ = label_rig(rig, "auto")
+        labels = rig.meta["labels"]
+    d = info_dict(rig, texture_paths(args.bundle), labels)
     if args.json:
         print(json.dumps(d, indent=1, ensure_ascii=False, allow_nan=False))
         return 0
@@ -49,9 +70,12 @@ def _info(args) -> int:
     for p in d["parameters"]:
         ks = ", ".join(f"{k:g}" for k in p["keys"]) or "no tracks"
         print(f"  {p['id']:<20} [{p['min']:g}, {p['max']:g}] default {p['default']:g}; keys {ks}")
-    print("layers (back to front):")
+    print("layers (back to front; label: source, the pixels' confidence):")
     for l in d["layers"]:
-        print(f"  {l['id']:<24} {l['class']:<22} {l['vertex_count']:>5} v {l['triangle_count']:>5} t  box {l['box']}")
+        lab = l["label"] or {}
+        src = f"{lab.get('source', '?')} {lab.get('confidence', 0):.2f}" if lab else "-"
+        print(f"  {l['id']:<24} {l['class']:<22} {src:<12} {l['vertex_count']:>5} v {l['triangle_count']:>5} t  "
+              f"box {l['box']}")
     return 0
 
 

@@ -72,7 +72,7 @@ def _train(args) -> int:
     work = out.with_name(out.name + ".work")
     model, info = train_ensemble(chars, vocab, cfg, recipe.train, recipe.members, out_dir=work,
                                  resume=args.resume, init=init)
-    results = json.loads(Path(args.card_results).read_text()) if args.card_results else None
+    results = _card_results(args.card_results) if args.card_results else None
     record_extra = {"name": args.name or out.name, "parameters": count_parameters(model), "training": info,
                     "support": support(chars, vocab), "packs": [m.get("mesh") for m in manifests],
                     "excluded_groups": sorted(args.exclude or [])}
@@ -243,3 +243,37 @@ def register(sub) -> None:
                    help="CV packs: each file is scored on the first pack's meshes; its copies in later packs only train")
     p.add_argument("--joint-only", action="store_true", help="CV: skip the per-layer and MLP baselines")
     p.set_defaults(func=_eval)
+
+    p = sub.add_parser("train-recognizer", help="train the layer recogniser (labels from pixels) on bundles",
+                       description="Fit the layer recogniser (bunraku/recognize) on imported bundles: "
+                       "labels from the artists' names, each character as drawn, mirrored and recoloured. "
+                       "Deterministic; the shipped one is bunraku/recognize/weights.")
+    p.add_argument("bundles", nargs="+", metavar="BUNDLES", help="bundles or folders of bundles (bunraku import)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR")
+    p.add_argument("--all-licences", action="store_true",
+                   help="also learn from characters that are not Live2D originals (never for a shipped model)")
+    p.add_argument("--card-results", default=None, metavar="JSON",
+                   help="benchmarks/measure_recognition.py --json output to put in the model card")
+    p.add_argument("--force", action="store_true", help="replace a recogniser this tool wrote")
+    p.set_defaults(func=_train_recognizer)
+
+
+def _card_results(path: str) -> dict:
+    """The JSON a measurement script wrote for a model card; one line if it is not one."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UserError(f"{path}: --card-results is not a readable JSON file ({e})") from None
+    if not isinstance(d, dict):
+        raise UserError(f"{path}: --card-results is not a JSON object")
+    return d
+
+
+def _train_recognizer(args) -> int:
+    from bunraku.train.recognizer import train_from_bundles
+
+    results = _card_results(args.card_results) if args.card_results else None
+    rec = train_from_bundles(args.bundles, args.output, only_original=not args.all_licences, force=args.force,
+                             results=results)
+    print(f"wrote {args.output} ({len(rec.record['characters'])} characters, {rec.record['layers']} labelled layers)")
+    return 0

@@ -156,10 +156,10 @@ class Cubism2Model(SourceModel):
         if not textures:
             raise SourceError(f"{model_json}: lists no textures")
         _check_other_files(doc, base, model_json)
-        motions = motion_files(doc.get("motions"), "motions", "file", "sound", base, model_json)
+        notes: list[str] = []
+        motions = motion_files(doc.get("motions"), "motions", "file", "sound", base, model_json, notes)
         hit = hit_ids(doc, "hit_areas", "id", model_json)
         pose_path = None
-        notes = []
         if doc.get("pose") not in (None, ""):
             try:
                 pose_path = resolve_file(base, doc["pose"], "pose file", model_json, "pose")

@@ -95,7 +95,9 @@ class Cubism3Model(SourceModel):
         if not textures:
             raise SourceError(f"{model_json}: lists no textures")
         _check_other_files(refs, base, model_json)
-        motions = motion_files(refs.get("Motions"), "FileReferences.Motions", "File", "Sound", base, model_json)
+        notes: list[str] = []
+        motions = motion_files(refs.get("Motions"), "FileReferences.Motions", "File", "Sound", base, model_json,
+                               notes)
         hit = hit_ids(doc, "HitAreas", "Id", model_json)
         data = read_moc(moc_path)
         if len(data) < 64 or data[:4] != b"MOC3":
@@ -106,7 +108,6 @@ class Cubism3Model(SourceModel):
             raise SourceError(f"{moc_path}: {e} (unknown version or truncated file)") from None
         self._core = core
 
-        notes: list[str] = []
         cdi: dict = {}
         cdi_path = None
         if refs.get("DisplayInfo") not in (None, ""):

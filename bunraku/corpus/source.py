@@ -233,10 +233,12 @@ def resolve_file(base: Path, rel: object, what: str, model_json: Path, field: st
 
 
 def motion_files(motions: object, field: str, file_key: str, sound_key: str, base: Path,
-                 model_json: Path) -> list[Path]:
+                 model_json: Path, notes: list[str] | None = None) -> list[Path]:
     """The motion files a model json's ``{group: [{File, Sound?}, ...]}`` (at ``field``;
-    key spelling per format) names and that exist. Every path is checked to stay inside
-    the model's folder; a group or entry of the wrong type is a SourceError."""
+    key spelling per format) names and that exist. A motion or sound path that is absolute
+    or leaves the model's folder is never read: the entry is skipped, with a line in
+    ``notes`` (a rig needs no motion; real web packages write ``/mtn/idle.mtn`` paths). A
+    group or entry of the wrong type is a SourceError."""
     if motions is None:
         return []
     expect(motions, dict, f"{model_json}: {field}")
@@ -245,12 +247,17 @@ def motion_files(motions: object, field: str, file_key: str, sound_key: str, bas
         where = f"{field}.{name}"
         for i, mo in enumerate(optional_list(motions, name, f"{model_json}: {field}.")):
             expect(mo, dict, f"{model_json}: {where}[{i}]")
-            if mo.get(sound_key) not in (None, ""):
-                model_path(base, mo[sound_key], f"{where}[{i}].{sound_key}", model_json)
-            if mo.get(file_key) is not None:
-                f = model_path(base, mo[file_key], f"{where}[{i}].{file_key}", model_json)
-                if is_file(f):
-                    out.append(f)
+            try:
+                if mo.get(sound_key) not in (None, ""):
+                    model_path(base, mo[sound_key], f"{where}[{i}].{sound_key}", model_json)
+                if mo.get(file_key) is not None:
+                    f = model_path(base, mo[file_key], f"{where}[{i}].{file_key}", model_json)
+                    if is_file(f):
+                        out.append(f)
+            except SourceError as e:
+                if notes is None:
+                    raise
+                notes.append(f"motion skipped, not read: {str(e).removeprefix(f'{model_json}: ')}")
     return out
 
 

@@ -416,7 +416,11 @@ class Viewer {
       const name = document.createElement("span");
       name.textContent = l.name;
       const cls = document.createElement("small");
-      cls.textContent = l.cls;
+      // where the label came from (bunraku animate --labels): name, pixels or both
+      const how = (this.rig.meta.labels || {})[l.id];
+      cls.textContent = how && typeof how.source === "string"
+        ? `${l.cls} · ${how.source} ${Number(how.confidence).toFixed(2)}` : l.cls;
+      cls.title = how ? `label from ${how.source}; the pixels say ${how.pixels || "-"}` : "";
       label.append(cb, name, cls);
       li.append(label);
       list.append(li);
