@@ -26,8 +26,9 @@ from bunraku.recognize.votes import segnet_votes
 
 #: auto: a stack's names are trusted when the pixels' mean log-probability of each
 #: parsed layer's named part beats that of the same names dealt at random by at least
-#: this (nats). Measured held out: true names score 1.26–3+, shuffled ones at most 0.93
-#: (docs/recognition.md).
+#: this (nats). Measured held out with the recogniser before φ: true names scored 1.26
+#: and up, shuffled ones at most 0.93; with the shipped one every shuffled stack of the
+#: corpus fails the test and no named one does (docs/recognition.md).
 TRUST_MARGIN = 1.1
 #: Below this many parsed names, or this few distinct parts among them, the names carry
 #: too little to test that way; they are then untrusted only when the pixels give most of
