@@ -26,9 +26,11 @@ _RECOLOURED = ("hair/", "eyes/iris", "torso/garment", "torso/accessory", "lower_
 
 @dataclass
 class Rows:
-    """One character's layers as training rows: ``base`` (L, N_BASE + N_VOTES) descriptors (``describe``),
-    ``cover`` their (L, L) overlaps, ``phi`` (L, D) appearance features, ``stem`` (L,) index into STEMS (-1: no parsed label), ``group`` its same-character
-    group, ``variant`` one of VARIANTS, ``cls`` the full subclasses (side included)."""
+    """One character's layers as training rows (what ``describe`` gives): ``base`` (L,
+    N_BASE + N_VOTES) descriptors and votes, ``cover`` the (L, L) overlaps, ``phi`` (L, D)
+    appearance features; ``stem`` (L,) index into STEMS (-1: no parsed label), ``cls``
+    the full subclasses (side included); ``group`` its same-character group, ``variant``
+    one of VARIANTS."""
 
     name: str
     group: str
