@@ -57,8 +57,9 @@ def _common(p) -> None:
                    help="run the forward passes under bfloat16 autocast (faster on CPUs with bf16 units)")
     p.add_argument("--force", action="store_true", help="replace an existing output")
     p.add_argument("--labels", choices=("auto", "names", "pixels"), default="auto",
-                   help="where each layer's part comes from: its name where it parses, its pixels otherwise "
-                   "or where they contradict the name strongly (auto, the default); names only; pixels only")
+                   help="where each layer's part comes from: its name where it parses and its pixels "
+                   "otherwise, or the pixels everywhere when the stack's names contradict them (auto, the "
+                   "default); names only; pixels only")
 
 
 def register(sub) -> None:

@@ -15,7 +15,6 @@ from bunraku.recognize.features import Described, _window
 from bunraku.recognize.model import STEMS, stem_of
 
 N_VOTES = len(STEMS)
-VOTE_NAMES: tuple[str, ...] = tuple(f"vote:{s}" for s in STEMS)
 
 
 def load_segnet():
