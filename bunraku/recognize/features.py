@@ -151,16 +151,10 @@ def _solidity_components(mask: np.ndarray) -> tuple[float, float]:
     return float(min(1.0, m.sum() / max(area, 1.0))), float(np.log1p(max(n - 1, 0)))
 
 
-def character_frame(rasters: list[Raster], H: int, W: int, background: np.ndarray) -> Frame:
-    """The character frame from the composite alpha of the non-background layers."""
-    acc = np.zeros((H, W), np.float32)
-    for r, bg in zip(rasters, background):
-        if bg:
-            continue
-        win = _window(r, H, W)
-        if win is not None:
-            c, s = win
-            acc[c] = acc[c] + r.alpha[s] - acc[c] * r.alpha[s]
+def character_frame(acc: np.ndarray) -> Frame:
+    """The character frame from ``acc`` (H, W), the composite alpha of the stack's
+    non-background layers on the working canvas."""
+    H, W = acc.shape
     rows = np.nonzero(acc.max(axis=1) > 0.5)[0]
     if rows.size == 0:
         return Frame(0.0, W / 2.0, float(max(H, 1)))
@@ -203,14 +197,13 @@ def stack_features(textures: list[np.ndarray], boxes: list[tuple[int, int, int, 
     W, H = max(1, int(np.ceil(width * scale))), max(1, int(np.ceil(height * scale)))
     rasters = [rasterise(t, b, scale) for t, b in zip(textures, boxes)]
     background = is_background(rasters, H, W)
-    frame = character_frame(rasters, H, W, background)
     out = np.zeros((L, N_BASE), np.float32)
     vis_w = [np.zeros_like(r.alpha) for r in rasters]
-    if L == 0:
-        return Described(out, rasters, vis_w, np.zeros((H, W, 4), np.uint8), frame)
-    # what lies below each layer (colour and coverage), back to front
+    # what lies below each layer (colour and coverage), back to front; on the way, the
+    # composite alpha of the non-background layers, which gives the character frame
     comp = np.ones((H, W, 3), np.float32)
     acc = np.zeros((H, W), np.float32)
+    acc_char = np.zeros((H, W), np.float32)
     below_cov, below_lum, contrast = np.zeros(L), np.zeros(L), np.zeros(L)
     wins = [_window(r, H, W) for r in rasters]
     lum_w = np.array([0.299, 0.587, 0.114], np.float32)
@@ -229,6 +222,11 @@ def stack_features(textures: list[np.ndarray], boxes: list[tuple[int, int, int, 
             contrast[i] = float((np.abs(rgb - under).mean(axis=2) * wgt).sum() / wgt.sum())
         comp[c] = under * (1.0 - a[..., None]) + rgb * a[..., None]
         acc[c] = cov + a - cov * a
+        if not background[i]:
+            acc_char[c] = acc_char[c] + a - acc_char[c] * a
+    frame = character_frame(acc_char)
+    if L == 0:
+        return Described(out, rasters, vis_w, np.zeros((H, W, 4), np.uint8), frame)
     # what covers each layer, front to back
     above = np.zeros((H, W), np.float32)
     visible = np.zeros(L)

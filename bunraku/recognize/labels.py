@@ -83,10 +83,13 @@ def describe(textures: list[np.ndarray], boxes: list[tuple[int, int, int, int]],
     votes (``segnet``: as ``bunraku.recognize.votes.load_segnet`` gives, or None); the
     stack's (L, L) ``overlaps``; and (L, D) φ, the appearance ``encoder``'s features of
     each layer (``bunraku.animate.appearance``)."""
-    from bunraku.animate.appearance import FeatureCache
+    from bunraku.animate.appearance import layer_tile
 
     d = stack_features(textures, boxes, width, height)
-    phi = FeatureCache(encoder).features(textures) if textures else np.zeros((0, encoder.dim), np.float32)
+    # no FeatureCache: a cache that lives for one call would only hash every texture
+    phi = np.zeros((0, encoder.dim), np.float32)
+    if textures:
+        phi = encoder.encode(np.stack([layer_tile(t) for t in textures]))
     return np.concatenate([d.base, segnet_votes(segnet, d)], axis=1), overlaps(d.rasters), phi
 
 
