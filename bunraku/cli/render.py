@@ -57,14 +57,13 @@ def _loop(args) -> int:
     from tqdm import tqdm
 
     from bunraku.render.gl import check_render_size
-    from bunraku.render.loop import MAX_FRAMES, loop_values, render_frames
+    from bunraku.render.loop import check_frames, loop_values, render_frames
 
     out = Path(args.output)
     if out.suffix.lower() not in ANIM_FORMATS:
         raise UserError(f"{out}: unsupported animation format {out.suffix!r} (use {', '.join(sorted(ANIM_FORMATS))})")
-    if not 2 <= args.frames <= MAX_FRAMES:
-        raise UserError(f"--frames {args.frames}: need 2 to {MAX_FRAMES:,}")
     # every argument is checked before the bundle is read or a frame rendered
+    check_frames(args.frames)
     check_fps(args.fps)
     check_render_size(args.size)
     base = parse_set(args.set)

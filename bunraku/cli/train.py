@@ -53,6 +53,8 @@ def _train(args) -> int:
     recipe = recipe_from_args(args)
     if out.exists() and not args.force and not args.resume:
         raise UserError(f"{out}: already exists (pass --force to replace it, or --resume)")
+    # read before training, so a bad file costs a line, not a training run
+    results = _card_results(args.card_results) if args.card_results else None
     chars, manifests = load_packs(args.pack)
     if args.exclude:
         missing = sorted(set(args.exclude) - {c.group for c in chars})
@@ -72,7 +74,6 @@ def _train(args) -> int:
     work = out.with_name(out.name + ".work")
     model, info = train_ensemble(chars, vocab, cfg, recipe.train, recipe.members, out_dir=work,
                                  resume=args.resume, init=init)
-    results = _card_results(args.card_results) if args.card_results else None
     record_extra = {"name": args.name or out.name, "parameters": count_parameters(model), "training": info,
                     "support": support(chars, vocab), "packs": [m.get("mesh") for m in manifests],
                     "excluded_groups": sorted(args.exclude or [])}

@@ -18,12 +18,17 @@ MAX_LOOP_BYTES = 4 << 30
 MAX_FRAMES = 10_000
 
 
+def check_frames(frames: int) -> None:
+    """UserError unless a loop of ``frames`` frames is 2 to ``MAX_FRAMES`` long."""
+    if not 2 <= frames <= MAX_FRAMES:
+        raise UserError(f"--frames {frames}: need 2 to {MAX_FRAMES:,}")
+
+
 def loop_values(rig: Rig, param: str, frames: int = 24, base: dict[str, float] | None = None) -> list[dict[str, float]]:
     """One cycle rest -> max -> rest -> min -> rest of ``param`` (a sine in time, scaled to
     each side of the default separately, so asymmetric ranges reach both ends). ``frames``:
     2 to ``MAX_FRAMES``."""
-    if not 2 <= frames <= MAX_FRAMES:
-        raise UserError(f"--frames {frames}: need 2 to {MAX_FRAMES:,}")
+    check_frames(frames)
     poser = Poser(rig)
     values = poser.values(base)
     if param not in values:
