@@ -44,6 +44,7 @@ KINDS: dict[str, tuple[str, ...] | None] = {
     "stack": ("stack.json", "[0-9][0-9][0-9][0-9].png"),
     "pack": ("manifest.json", "*.npy"),
     "checkpoint": ("*.safetensors", "*.json", "MODEL_CARD.md", "*.csv", "*.pt"),
+    "sheets": ("*.png",),
     "cache": None,
 }
 

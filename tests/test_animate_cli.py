@@ -107,7 +107,19 @@ def test_pack_train_eval_end_to_end(tmp_path, example_paths, capsys):
         assert says in capsys.readouterr().err
     assert not (tmp_path / "ck2").exists()
     capsys.readouterr()
-    assert main(["eval", "--checkpoint", str(ck), str(bundle), "--json", "--layers", "eyes"]) == 0
+    sheets = tmp_path / "sheets"
+    assert main(["eval", "--checkpoint", str(ck), str(bundle), "--json", "--layers", "eyes",
+                 "--sheets", str(sheets)]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["characters"] == 1 and -1.0 <= s["cos_mean"] <= 1.0
     assert set(s["per_param"]) <= set(VOCAB_8)
+    # The pixel score beside the cosine, and one contact sheet for the character.
+    assert s["pixels"]["characters"] == 1 and s["pixels"]["score_mean"] <= 1.0
+    assert set(s["pixels"]["per_group"]) <= {"head", "body", "blink", "mouth", "other"}
+    assert [p.suffix for p in sheets.iterdir()] == [".png"]
+    # A second run does not replace the sheets unasked; --force does.
+    assert main(["eval", "--checkpoint", str(ck), str(bundle), "--sheets", str(sheets)]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert main(["eval", "--checkpoint", str(ck), str(bundle), "--sheets", str(sheets), "--force"]) == 0
+    assert "pixel change reproduced" in capsys.readouterr().out
+    assert main(["eval", "--checkpoint", str(ck), str(bundle), "--sheets", str(sheets), "--no-pixels"]) == 2

@@ -16,6 +16,7 @@ from bunraku.animate.model import (
     ModelConfig,
     count_parameters,
     displacement,
+    displacement_loss,
     layer_slot,
     stage2_loss,
 )
@@ -118,6 +119,26 @@ def test_loss_is_zero_at_the_target_and_positive_elsewhere():
     # ρ weighting keeps unit mean weight, so a uniform error costs the same.
     assert float(stage2_loss(u, s + 1, target, amp, valid, rho=0.5)) == pytest.approx(
         float(stage2_loss(u, s + 1, target, amp, valid)), rel=1e-5)
+
+
+def test_displacement_term_scores_the_field_in_frame_units():
+    # Two layers of one sample, one moving twice as far as the other; still padding.
+    target = torch.tensor([[[0.04, 0.0], [0.02, 0.0], [0.0, 0.0]]])
+    amp = torch.tensor([[0.04, 0.02, 0.0]])
+    valid = torch.tensor([[True, True, False]])
+    a = amp.clamp(min=AMPLITUDE_FLOOR)
+    u, s = (target / a[..., None]).clamp(-1, 1), torch.log(a)
+    m = valid.float()
+    assert float(displacement_loss(u, s, target, a, m)) == pytest.approx(0.0, abs=1e-7)
+    # An error of 0.01 (x) on the small layer: 0.01 / (2 moving tokens x the largest amplitude 0.04).
+    s2 = s.clone()
+    s2[0, 1] = torch.log(torch.tensor(0.03))
+    assert float(displacement_loss(u, s2, target, a, m)) == pytest.approx(0.01 / (2 * 0.04), rel=1e-4)
+    # Off by default; with a weight it adds to Eq. 14 (balanced or not).
+    for balanced in (False, True):
+        base = float(stage2_loss(u, s2, target, amp, valid, balanced=balanced))
+        assert float(stage2_loss(u, s2, target, amp, valid, balanced=balanced, lambda_d=2.0)) == pytest.approx(
+            base + 2 * 0.01 / (2 * 0.04), rel=1e-4)
 
 
 def test_balanced_loss_weighs_a_few_moving_tokens_like_the_many_still_ones():

@@ -234,8 +234,13 @@ def test_cross_validation_scores_every_method_on_held_out_groups(example_rig, ex
     other.group = "other"
     cfg = ModelConfig(d_model=16, n_blocks=1, appearance_dim=8)
     tc = TrainConfig(epochs=1, batch=8, max_vertices=6, max_tokens=80)
-    res = cross_validate([example_char, other], list(VOCAB_8), {"joint": cfg}, tc, k=2, progress=False)
+    res = cross_validate([example_char, other], list(VOCAB_8), {"joint": cfg}, tc, k=2, progress=False,
+                         rigs={"example": example_rig})
     assert sorted(map(len, res["folds"])) == [1, 1]
+    # Pixels are scored where a rig is given: the example, not its mirror.
+    assert set(res["pixels"]) == set(res["methods"])
+    assert all(s["characters"] == 1 for s in res["pixels"].values())
+    assert res["pixels"]["oracle: FFD 3x3 lattice"]["score_mean"] > res["pixels"]["zero motion"]["score_mean"] == 0
     assert {"joint", "zero motion", "oracle: FFD 2x2 lattice"} <= set(res["methods"])
     assert all(s["characters"] == 2 for s in res["methods"].values())
     assert res["methods"]["oracle: FFD 2x2 lattice"]["cos_mean"] > 0.99

@@ -359,6 +359,7 @@ def stage2_loss(
     rho: float = 0.0,
     lambda_a: float = 1.0,
     balanced: bool = False,
+    lambda_d: float = 0.0,
 ) -> torch.Tensor:
     """Eq. 14. target (B, T, 2) artist Δv; amplitude (B, T) the peak |Δv|_∞ of the
     token's layer at this (p, q) over the layer's full vertex set; valid (B, T).
@@ -370,12 +371,17 @@ def stage2_loss(
     predicting "still" everywhere (measured: eye and mouth amplitudes collapsed to the
     floor). Balanced, each sample counts once; its direction term is the mean over the
     tokens of moving layers only (a still layer has no direction to learn) and its
-    amplitude term the average of the moving-token and still-token means."""
+    amplitude term the average of the moving-token and still-token means.
+
+    ``lambda_d`` (ours): adds ``lambda_d`` × the displacement term
+    (``displacement_loss``), which scores the predicted Δv = u·exp(s) itself rather than
+    its direction and amplitude apart."""
     a = amplitude.clamp(min=AMPLITUDE_FLOOR)
     ubar = (target / a[..., None]).clamp(-1.0, 1.0)
     m = valid.to(u.dtype)
+    extra = lambda_d * displacement_loss(u, s, target, a, m) if lambda_d else 0.0
     if balanced:
-        return _balanced_loss(u, s, ubar, a, m, lambda_a)
+        return _balanced_loss(u, s, ubar, a, m, lambda_a) + extra
     if rho:
         w = a.pow(rho) * m
         w = w / (w.sum() / m.sum().clamp(min=1))
@@ -384,11 +390,26 @@ def stage2_loss(
     n = m.sum().clamp(min=1)
     l_dir = ((u - ubar).abs().sum(-1) * w).sum() / n
     l_mag = ((s - torch.log(a)).abs() * w).sum() / n
-    return l_dir + lambda_a * l_mag
+    return l_dir + lambda_a * l_mag + extra
 
 
 #: A layer counts as moving for the balanced loss above ten times the amplitude floor.
 MOVING_AMPLITUDE = 10 * AMPLITUDE_FLOOR
+
+
+def displacement_loss(u, s, target, a, m):
+    """The predicted displacement against the artist's, in frame units: per sample the
+    L1 error |u·exp(s) - Δv| (x plus y) summed over its real tokens, divided by its
+    number of moving-layer tokens and by its largest layer amplitude (so a blink and a
+    head turn weigh alike, while within a sample a layer that moves more counts more, as
+    it does on screen); the mean over samples that move. ``a`` the floored amplitude,
+    ``m`` the real-token mask as a float."""
+    pred = displacement(u, s)
+    moving = m * (a > MOVING_AMPLITUDE).to(u.dtype)
+    scale = (a * moving).amax(-1).clamp(min=MOVING_AMPLITUDE)
+    err = ((pred - target).abs().sum(-1) * m).sum(-1) / (moving.sum(-1).clamp(min=1) * scale)
+    has = (moving.sum(-1) > 0).to(u.dtype)
+    return (err * has).sum() / has.sum().clamp(min=1)
 
 
 def _balanced_loss(u, s, ubar, a, m, lambda_a):

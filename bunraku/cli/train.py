@@ -8,8 +8,10 @@ help and type): a named ``--config``, then those options, then ``--set FIELD=VAL
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
+import sys
 from pathlib import Path
 
 from bunraku.errors import UserError
@@ -99,12 +101,15 @@ def _print_summary(title: str, s: dict) -> None:
 
 
 def _eval(args) -> int:
+    from bunraku.bench.pixels import format_pixel_table
     from bunraku.bench.stage2 import ModelPredictor, evaluate, format_table, summarise
     from bunraku.train import configs as C
     from bunraku.train.eval import cross_validate
     from bunraku.train.pack import load_packs
 
     recipe = recipe_from_args(args)
+    if args.sheets and (args.no_pixels or not args.bundles):
+        raise UserError("--sheets: needs the pixel score (BUNDLES, and no --no-pixels)")
     if args.cv:
         if not args.pack:
             raise UserError("--cv: needs --pack PACK...")
@@ -117,13 +122,24 @@ def _eval(args) -> int:
         if not args.joint_only:
             cfgs["per-layer (block-diagonal)"] = B.per_layer_config(base)
             cfgs["coordinate MLP"] = B.coordinate_mlp_config(base)
-        res = cross_validate(chars, vocab, cfgs, recipe.train, k=args.cv, seed=recipe.train.seed, params=args.params,
-                             members=recipe.members)
+        rigs = None
+        if args.bundles and not args.no_pixels:
+            from bunraku.train.pack import rigs_for_characters
+
+            rigs = rigs_for_characters(args.bundles, chars)
+            if not rigs:
+                raise UserError("--cv BUNDLES: no bundle holds a character of the packs (with the same vertices)")
+        with _sheets(args) as on_sheet:
+            res = cross_validate(chars, vocab, cfgs, recipe.train, k=args.cv, seed=recipe.train.seed,
+                                 params=args.params, members=recipe.members, rigs=rigs, on_sheet=on_sheet)
         res["model_row"] = "joint"
         if args.json:
             print(json.dumps(res, indent=1))
         else:
             print(format_table(list(res["methods"].items())))
+            if "pixels" in res:
+                print(_pixel_title(len(rigs)))
+                print(format_pixel_table(list(res["pixels"].items())))
         return 0
     if not args.checkpoint or not args.bundles:
         raise UserError("bunraku eval: give --checkpoint DIR and BUNDLES (or --cv K --pack PACK...)")
@@ -135,16 +151,50 @@ def _eval(args) -> int:
     chars = characters_from_bundles(args.bundles, ckpt.encoder)
     data_params = sorted({r.param for c in chars for r in c.records})
     unmapped = [p for p in data_params if p not in ckpt.vocab]
-    triples = evaluate(ModelPredictor(ckpt.model, ckpt.vocab, recipe.train.bf16), chars, args.params, args.layers)
+    model = ModelPredictor(ckpt.model, ckpt.vocab, recipe.train.bf16)
+    triples = evaluate(model, chars, args.params, args.layers)
     s = summarise(triples, ckpt.record.get("support"))
     s["unmapped_parameters"] = unmapped
+    if not args.no_pixels:
+        from bunraku.bench.pixels import evaluate_pixels, summarise_pixels
+        from bunraku.train.pack import rigs_for_characters
+
+        with _sheets(args) as on_sheet:
+            keys = evaluate_pixels({"model": model}, chars, rigs_for_characters(args.bundles, chars), args.params,
+                                   on_sheet=on_sheet, sheet_method="model")
+        s["pixels"] = summarise_pixels(keys["model"])
     if args.json:
         print(json.dumps(s, indent=1))
     else:
         _print_summary(str(ckpt.path), s)
         if unmapped:
             print(f"not in the checkpoint's vocabulary (not scored): {', '.join(unmapped)}")
+        if "pixels" in s:
+            print(_pixel_title(s["pixels"]["characters"]))
+            print(format_pixel_table([(str(ckpt.path), s["pixels"])]))
     return 0
+
+
+@contextlib.contextmanager
+def _sheets(args):
+    """``--sheets DIR``: yields the ``on_sheet`` callback that writes one PNG a
+    character into a folder that appears whole at the end (None without the option)."""
+    if not args.sheets:
+        yield None
+        return
+    from bunraku.fsio import atomic_dir
+    from bunraku.render.video import write_png
+
+    with atomic_dir(args.sheets, args.force, kind="sheets") as tmp:
+        yield lambda name, image: write_png(image, tmp / f"{name}.png")
+    print(f"wrote {args.sheets}", file=sys.stderr)
+
+
+def _pixel_title(characters: int) -> str:
+    from bunraku.bench import pixels as P
+
+    return (f"\nartist's pixel change reproduced per key (bunraku.bench.pixels; {characters} characters, "
+            f"{P.SIZE} px over RGB {P.BACKGROUND}; 1 = the artist's frame, 0 = standing still):")
 
 
 class _ConfigOptionsParser(argparse.ArgumentParser):
@@ -243,6 +293,12 @@ def register(sub) -> None:
     p.add_argument("--pack", nargs="+", default=None, metavar="PACK",
                    help="CV packs: each file is scored on the first pack's meshes; its copies in later packs only train")
     p.add_argument("--joint-only", action="store_true", help="CV: skip the per-layer and MLP baselines")
+    p.add_argument("--no-pixels", action="store_true",
+                   help="skip the pixel score (the artist's pixel change reproduced per key, rendered from the "
+                   "bundles; with --cv, BUNDLES give the rigs of the packs' characters)")
+    p.add_argument("--sheets", default=None, metavar="DIR",
+                   help="write a contact sheet per character (artist | ours | difference at every scored key)")
+    p.add_argument("--force", action="store_true", help="replace a --sheets folder this tool wrote")
     p.set_defaults(func=_eval)
 
     p = sub.add_parser("train-recognizer", help="train the layer recogniser (labels from pixels) on bundles",

@@ -19,7 +19,7 @@ import numpy as np
 from bunraku.errors import UserError
 from bunraku.render.textures import mip_chain, premultiply, quantize8
 from bunraku.rig.model import Rig
-from bunraku.rig.pose import Poser
+from bunraku.rig.pose import Pose, Poser
 
 SUPERSAMPLE = 2
 MAX_SIDE = 8192
@@ -166,10 +166,9 @@ class Renderer:
 
     def render_premultiplied(self, values: dict[str, float] | None = None) -> np.ndarray:
         """(H, W, 4) float32 premultiplied RGBA in [0, 1]."""
-        return self._draw(values, None, straight=False)
+        return self._draw(self.poser(values), None, straight=False)
 
-    def _draw(self, values, background, straight: bool) -> np.ndarray:
-        p = self.poser(values)
+    def _draw(self, p: Pose, background, straight: bool) -> np.ndarray:
         ctx = _context()
         prog = _program()
         with ctx:
@@ -211,7 +210,16 @@ class Renderer:
 
     def render(self, values: dict[str, float] | None = None, background: tuple[int, int, int] | None = None) -> np.ndarray:
         """(H, W, 4) uint8 straight-alpha RGBA (opaque when ``background`` is given)."""
-        return self._draw(values, background, straight=True)
+        return self._draw(self.poser(values), background, straight=True)
+
+    def render_pose(self, pose: Pose, background: tuple[int, int, int] | None = None) -> np.ndarray:
+        """Draw a given ``Pose`` of this rig (per-layer vertices in the shared frame, as
+        ``Poser`` makes them; opacity; back-to-front order) instead of posing it from
+        parameter values: how a displacement field that no track holds is seen.
+        (H, W, 4) uint8 straight-alpha RGBA."""
+        if [len(v) for v in pose.vertices] != [l.mesh.vertex_count for l in self.rig.layers]:
+            raise ValueError("render_pose: the pose's vertex counts are not the rig's")
+        return self._draw(pose, background, straight=True)
 
     def release(self) -> None:
         with _context():

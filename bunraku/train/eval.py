@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from bunraku.bench.pixels import evaluate_pixels, summarise_pixels
 from bunraku.bench.stage2 import ModelPredictor, evaluate, summarise
 
 
@@ -27,20 +28,27 @@ def kfold(characters, k: int, seed: int = 0) -> list[int]:
 
 def cross_validate(characters, vocab: list[str], model_cfgs: dict, train_cfg, k: int = 3,
                    seed: int = 0, baselines: bool = True, progress: bool = True,
-                   params: list[str] | None = None, members: int = 1) -> dict:
+                   params: list[str] | None = None, members: int = 1, rigs: dict | None = None,
+                   on_sheet=None) -> dict:
     """Character-level k-fold CV. ``model_cfgs`` {name: ModelConfig} are each trained on
     k-1 folds (real and augmented characters; ``members`` models each, as one ensemble:
     ``bunraku.train.loop.train_ensemble``) and scored on the held-out fold's real
     characters; the fitted baselines are fitted on the same training characters and,
     with the oracles, scored on the same held-out ones.
+    With ``rigs`` ({character name: the Rig its records were measured on}), every method
+    is also scored by the pixel change it reproduces (``bunraku.bench.pixels``) on the
+    held-out characters that have a rig, and ``on_sheet`` (as in ``evaluate_pixels``) gets
+    the first model's key sheets.
     Returns {"folds": [[names]...], "methods": {name: summary over all held-out
-    characters}, "per_fold": {name: [summary per fold]}}."""
+    characters}, "per_fold": {name: [summary per fold]}, and with ``rigs`` "pixels":
+    {name: pixel summary over all held-out characters}}."""
     from bunraku.train import baselines as B
     from bunraku.train.loop import support, train_ensemble
 
     folds = kfold(characters, k, seed)
     triples: dict[str, list] = {}
     per_fold: dict[str, list] = {}
+    keys: dict[str, list] = {}
     for f in range(k):
         tr = [c for c, g in zip(characters, folds) if g != f]
         te = [c for c, g in zip(characters, folds) if g == f and not c.augmented]
@@ -60,8 +68,16 @@ def cross_validate(characters, vocab: list[str], model_cfgs: dict, train_cfg, k:
             t = evaluate(p, te, params=params)
             triples.setdefault(name, []).extend(t)
             per_fold.setdefault(name, []).append(summarise(t, sup))
-    return {
+        if rigs:
+            scored_keys = evaluate_pixels(dict(predictors), te, rigs, params=params, on_sheet=on_sheet,
+                                          sheet_method=next(iter(model_cfgs), None))
+            for name, scored in scored_keys.items():
+                keys.setdefault(name, []).extend(scored)
+    out = {
         "folds": [[c.name for c, g in zip(characters, folds) if g == f and not c.augmented] for f in range(k)],
         "methods": {n: summarise(t) for n, t in triples.items()},
         "per_fold": per_fold,
     }
+    if rigs:
+        out["pixels"] = {n: summarise_pixels(scored) for n, scored in keys.items()}
+    return out

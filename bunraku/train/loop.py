@@ -44,6 +44,8 @@ class TrainConfig:
     rho: float = config_field(0.0, "amplitude weighting exponent ρ of Eq. 14")
     balanced: bool = config_field(False, "weigh moving and still layers alike in the loss "
                                   "(bunraku.animate.model.stage2_loss)")
+    displacement: float = config_field(0.0, "weight of the loss term on the displacement itself "
+                                       "(bunraku.animate.model.displacement_loss)")
     seed: int = config_field(0, "random seed (subsampling, batch order, initialisation)")
     bf16: bool = config_field(False, "bfloat16 autocast")
     threads: int | None = config_field(None, "torch CPU threads (none: torch's)")
@@ -171,7 +173,7 @@ def train(
                 with autocast(dev, cfg.bf16):
                     u, s = model(*(b[k] for k in MODEL_INPUTS))
                 loss = stage2_loss(u.float(), s.float(), b["target"], b["amplitude"], b["valid"], cfg.rho,
-                                   balanced=cfg.balanced)
+                                   balanced=cfg.balanced, lambda_d=cfg.displacement)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

@@ -286,6 +286,26 @@ def load_packs(paths: list[str]):
     return chars, manifests
 
 
+def rigs_for_characters(paths: list[str], characters: list[Character]) -> dict:
+    """{character name: the Rig its records were measured on} for the real characters of
+    ``characters`` whose bundle is among ``paths``: the bundle as it is when its vertex
+    count is the character's (an artist-mesh pack), else re-meshed as a generated-mesh
+    pack re-meshes it (``generated_mesh_rig``); characters matching neither are left out."""
+    from bunraku.rig.bundle import load
+
+    by_name = {bundle_name(b): b for b in find_bundles(paths)}
+    out = {}
+    for c in characters:
+        if c.augmented or c.name not in by_name:
+            continue
+        rig = load(by_name[c.name])
+        if int(rig.vertex_starts()[-1]) != len(c.vertices):
+            rig = generated_mesh_rig(rig)
+        if int(rig.vertex_starts()[-1]) == len(c.vertices):
+            out[c.name] = rig
+    return out
+
+
 def characters_from_bundles(paths: list[str], encoder: str) -> list[Character]:
     """Characters (with records, grouped as packs group them) straight from bundles, for
     scoring without a pack."""
