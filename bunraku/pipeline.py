@@ -25,6 +25,10 @@ MESH_BUDGET = 110
 #: Parameters swept one after another in the preview loop (those of the rig that exist).
 PREVIEW_PARAMS = ("ParamAngleX", "ParamAngleY", "ParamAngleZ", "ParamBodyAngleZ",
                   "ParamEyeLOpen", "ParamMouthOpenY")
+#: How the eyes shut (``animate(blink=...)``) and the default: chosen by the pixel score
+#: of the blink on characters never trained on (docs/stage2.md, Blink).
+BLINKS = ("geometric", "model")
+BLINK_DEFAULT = "geometric"
 
 
 @dataclass
@@ -107,10 +111,14 @@ def prepare(path: str | Path, keep_mesh: bool = False) -> Prepared:
 
 
 def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool = False,
-            timings: dict | None = None, labels: str = "auto") -> Rig:
+            timings: dict | None = None, labels: str = "auto", blink: str = BLINK_DEFAULT) -> Rig:
     """Stage 2: the prepared rig, its layers labelled (``labels``: ``auto``, ``names`` or
     ``pixels``, ``bunraku.recognize.label_rig``), with the checkpoint's keypose tracks
-    (default: the shipped checkpoint). ``timings`` (if given) receives seconds per phase."""
+    (default: the shipped checkpoint). ``blink``: ``geometric`` shuts each eye from its
+    own white, iris and lash layers (``bunraku.animate.closure``), ``model`` leaves the
+    blink to the checkpoint. ``timings`` (if given) receives seconds per phase."""
+    if blink not in BLINKS:
+        raise UserError(f"--blink {blink}: one of {', '.join(BLINKS)}")
     from bunraku.animate.checkpoint import load as load_ckpt
     from bunraku.animate.infer import animate_rig
     from bunraku.recognize import label_rig
@@ -121,7 +129,7 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
     t1 = time.perf_counter()
     inner: dict = {"labels": t1 - t0}
     rig = animate_rig(labelled, ckpt, prepared.static, keep_tracks=prepared.own_mesh, bf16=bf16,
-                      timings=inner)
+                      timings=inner, eye_closure=blink == "geometric")
     validate(rig)
     if timings is not None:
         timings.update(inner)
@@ -130,8 +138,9 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
 
 def animate_to_bundle(input_path: str | Path, output: str | Path, checkpoint: str | Path | None = None,
                       keep_mesh: bool = False, force: bool = False, bf16: bool = False,
-                      timings: dict | None = None, labels: str = "auto") -> tuple[Rig, list[str]]:
-    """prepare + animate (``labels``: see ``animate``) + save the bundle at ``output``;
+                      timings: dict | None = None, labels: str = "auto",
+                      blink: str = BLINK_DEFAULT) -> tuple[Rig, list[str]]:
+    """prepare + animate (``labels``, ``blink``: see ``animate``) + save the bundle at ``output``;
     returns the rig and the notes for the user. ``timings`` (if given) receives seconds
     per phase."""
     from bunraku.rig.bundle import save
@@ -141,7 +150,7 @@ def animate_to_bundle(input_path: str | Path, output: str | Path, checkpoint: st
     prepared = prepare(input_path, keep_mesh)
     t1 = time.perf_counter()
     inner: dict = {}
-    rig = animate(prepared, checkpoint, bf16, inner, labels)
+    rig = animate(prepared, checkpoint, bf16, inner, labels, blink)
     t2 = time.perf_counter()
     save(rig, out, overwrite=force)
     t3 = time.perf_counter()

@@ -271,3 +271,22 @@ def test_deterministic(example):
     a, _ = cubism_files(example, "x")
     b, _ = cubism_files(example, "x")
     assert a == b
+
+
+def test_the_idle_blink_shuts_the_eye_at_zero_not_at_its_minimum():
+    """Real rigs such as several corpus models let ParamEyeLOpen run on to -0.5; the
+    idle blink stops at 0, the shut eye, and stays inside ranges that do not hold 0."""
+    import dataclasses
+
+    from bunraku.example import build_example_rig
+    from bunraku.export.cubism import idle_motion3_json
+
+    base = build_example_rig()
+    for lo, want in ((-0.5, 0.0), (0.0, 0.0), (0.2, 0.2)):
+        params = [dataclasses.replace(p, min=lo) if p.id in ("ParamEyeLOpen", "ParamEyeROpen") else p
+                  for p in base.parameters]
+        motion = idle_motion3_json(dataclasses.replace(base, parameters=params))
+        for c in motion["Curves"]:
+            if c["Id"] in ("ParamEyeLOpen", "ParamEyeROpen"):
+                values = c["Segments"][1::3]
+                assert min(values) == want and max(values) == 1.0

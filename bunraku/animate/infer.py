@@ -16,6 +16,7 @@ import torch
 
 from bunraku.animate.appearance import FeatureCache, get_encoder
 from bunraku.animate.checkpoint import Checkpoint
+from bunraku.animate.closure import with_eye_closure
 from bunraku.animate.data import MODEL_INPUTS, Character, character_from_rig, collate, make_sample
 from bunraku.animate.model import KeyposeTransformer, displacement
 from bunraku.rig.model import Parameter, Rig, Track
@@ -87,13 +88,16 @@ def animate_rig(
     bf16: bool = False,
     cache: FeatureCache | None = None,
     timings: dict | None = None,
+    eye_closure: bool = False,
 ) -> Rig:
     """A copy of ``rig`` whose tracks for the checkpoint's parameters are predicted.
 
     ``static_layers``: layer ids that must not move (backgrounds, props): no tracks.
     ``keep_tracks``: keep the input's tracks of parameters the model does not predict
     (only meaningful when the meshes are the input's own). ``timings``, if given,
-    receives the seconds spent in "features" and "forwards"."""
+    receives the seconds spent in "features" and "forwards". ``eye_closure``: each blink
+    parameter's shut key (0 or below) moves the eye's white, iris and lash layers by
+    ``bunraku.animate.closure`` instead of the model."""
     t0 = time.perf_counter()
     if ckpt.model.cfg.appearance:
         cache = cache or FeatureCache(get_encoder(ckpt.encoder))
@@ -109,6 +113,9 @@ def animate_rig(
             passes.append((pid, p.unit(k)))
             where.append((pid, k))
     preds = predict_passes(ckpt.model, ckpt.vocab, character, passes, bf16=bf16)
+    if eye_closure:
+        preds = [with_eye_closure(character.vertices, character.starts, character.cls, pid, off)
+                 if k <= 0.0 else off for (pid, k), off in zip(where, preds)]
     t2 = time.perf_counter()
     if timings is not None:
         timings["features"] = t1 - t0

@@ -6,12 +6,12 @@ from __future__ import annotations
 from bunraku.errors import OutputExistsError
 from bunraku.export import FORMATS as EXPORT_FORMATS
 from bunraku.fsio import check_output
-from bunraku.pipeline import animate_to_bundle, export_dir_for, write_preview
+from bunraku.pipeline import BLINK_DEFAULT, BLINKS, animate_to_bundle, export_dir_for, write_preview
 
 
 def _animate(args) -> int:
     rig, notes = animate_to_bundle(args.input, args.output, args.checkpoint, args.keep_mesh, args.force, args.bf16,
-                                   labels=args.labels)
+                                   labels=args.labels, blink=args.blink)
     for n in notes:
         print(f"note: {n}")
     moving = len({t.layer for t in rig.tracks})
@@ -35,7 +35,7 @@ def _rig(args) -> int:
         elif export_dir.exists() and not args.force:
             raise OutputExistsError(export_dir)
     rig, notes = animate_to_bundle(args.input, args.output, args.checkpoint, False, args.force, args.bf16,
-                                   labels=args.labels)
+                                   labels=args.labels, blink=args.blink)
     for n in notes:
         print(f"note: {n}")
     print(f"wrote {args.output} ({len(rig.layers)} layers, {len(rig.tracks)} tracks)")
@@ -60,6 +60,10 @@ def _common(p) -> None:
                    help="where each layer's part comes from: its name where it parses and its pixels "
                    "otherwise, or the pixels everywhere when the stack's names contradict them (auto, the "
                    "default); names only; pixels only")
+    p.add_argument("--blink", choices=BLINKS, default=BLINK_DEFAULT,
+                   help="how the eyes shut: from each eye's own white, iris and lash layers (geometric: "
+                   "the lid comes down onto the lower lid, the white and iris vanish under it) or as the "
+                   f"Stage 2 model predicts (model); default {BLINK_DEFAULT}")
 
 
 def register(sub) -> None:

@@ -164,9 +164,17 @@ def _linear_curve(pid: str, times: np.ndarray, values: np.ndarray) -> dict:
     return {"Target": "Parameter", "Id": pid, "Segments": seg}
 
 
+def closed_value(p) -> float:
+    """The value of an eye-open parameter at which the eye is shut: 0 where its range
+    holds 0, else the end of the range nearest to 0."""
+    return float(min(max(0.0, p.min), p.max))
+
+
 def idle_motion3_json(rig: Rig) -> dict:
     """A seamless 4 s loop: breathing (ParamBreath, else a slight nod of ParamAngleY and
-    ParamBodyAngleX), and one blink of both eyes at 2.5 s."""
+    ParamBodyAngleX), and one blink of both eyes at 2.5 s. The blink goes to the eye's
+    shut value, 0 (``closed_value``), not to its minimum: several real rigs go on below 0
+    (to -0.5), which over-closes the lids."""
     have = {p.id: p for p in rig.parameters}
     curves = []
     t = np.linspace(0.0, IDLE_SECONDS, 17)
@@ -183,7 +191,8 @@ def idle_motion3_json(rig: Rig) -> dict:
         if pid in have:
             p = have[pid]
             bt = np.array([0.0, 2.4, 2.5, 2.6, 2.75, IDLE_SECONDS])
-            bv = np.array([p.default, p.default, p.min, p.min, p.default, p.default])
+            shut = closed_value(p)
+            bv = np.array([p.default, p.default, shut, shut, p.default, p.default])
             curves.append(_linear_curve(pid, bt, bv))
     segs = sum((len(c["Segments"]) - 2) // 3 for c in curves)
     return {

@@ -516,8 +516,10 @@ class Viewer {
     if (br) this.values.ParamBreath = br.min + s.breath * (br.max - br.min);
     for (const id of ["ParamEyeLOpen", "ParamEyeROpen"]) {
       const p = this.params.get(id);
-      // open is the default (1); a blink goes to the closed end (min)
-      if (p) this.values[id] = p.default + s.blink * (p.min - p.default);
+      // open is the default (1); a blink goes to the shut value 0, not to the minimum
+      // (several real rigs go on to -0.5, which over-closes the lids)
+      const shut = Math.min(Math.max(0, p ? p.min : 0), p ? p.max : 0);
+      if (p) this.values[id] = p.default + s.blink * (shut - p.default);
     }
     this.syncSliders();
   }
