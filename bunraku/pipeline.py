@@ -61,7 +61,7 @@ def rig_from_stack(stack, seed: int = 0) -> tuple[Rig, set[str], list[str]]:
             notes.append(f"layer {sl.name!r}: no visible content, left out")
             continue
         lid = f"L{len(layers):03d}"
-        layers.append(Layer(lid, sl.name, sl.cls, sl.texture, sl.box, mesh, part=sl.part))
+        layers.append(Layer(lid, sl.name, sl.cls, sl.texture, sl.box, mesh, part=sl.part, blend=sl.blend))
         if sl.static:
             static.add(lid)
     if not layers:
@@ -78,7 +78,7 @@ def remesh(rig: Rig, seed: int = 0) -> Rig:
     for i, l in enumerate(rig.layers):
         mesh = layer_mesh(l.texture, l.box, rig.canvas, budget=MESH_BUDGET, seed=seed + i)
         if mesh.vertex_count:
-            layers.append(Layer(l.id, l.name, l.cls, l.texture, l.box, mesh, l.opacity, l.part))
+            layers.append(Layer(l.id, l.name, l.cls, l.texture, l.box, mesh, l.opacity, l.part, l.blend))
     return Rig(rig.canvas, layers, list(rig.parameters), [], dict(rig.meta))
 
 

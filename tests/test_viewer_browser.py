@@ -347,6 +347,42 @@ def test_a_real_imported_rig_poses_and_draws_like_python(browser, samples_dir, t
     assert not page_errors
 
 
+@pytest.mark.corpus
+def test_multiply_layers_draw_as_the_offline_renderer_draws_them(browser, samples_dir, tmp_path, page_errors):
+    """Mao's five multiply layers (``Layer.blend``) in WebGL2 against the moderngl
+    renderer, and the same bundle written as format version 1 (modes in
+    ``meta.blend_modes``) read by the viewer the same way."""
+    import dataclasses
+    import json
+
+    from bunraku.corpus import find_models, load_source
+    from bunraku.corpus.convert import to_rig
+
+    rig, _ = to_rig(load_source(find_models(samples_dir / "Mao")[0]), max_size=512)
+    assert sum(l.blend == "multiply" for l in rig.layers) == 5
+    save(rig, tmp_path / "mao.bunraku")
+    old = tmp_path / "mao-v1.bunraku"
+    save(rig, old)
+    doc = json.loads((old / "rig.json").read_text())
+    doc["asset"]["version"] = 1
+    doc["meta"]["blend_modes"] = {d["id"]: d.pop("blend") for d in doc["layers"] if d["blend"] != "normal"}
+    for d in doc["layers"]:
+        d.pop("blend", None)
+    (old / "rig.json").write_text(json.dumps(doc))
+    flat = dataclasses.replace(rig, layers=[dataclasses.replace(l, blend="normal") for l in rig.layers])
+    for bundle in (tmp_path / "mao.bunraku", old):
+        with running(bundle) as s:
+            page, state = viewer(browser, s.url, page_errors)
+            assert state == "ready"
+            view = downsample2(canvas(page).astype(np.float32) / 255)
+            size = max(view.shape[:2])
+            ref = Renderer(rig, size=size).render_premultiplied(values(page))
+            wrong = Renderer(flat, size=size).render_premultiplied(values(page))
+            assert psnr(view, ref, 1.0) >= MIN_PSNR and psnr(view, ref, 1.0) > psnr(view, wrong, 1.0) + 3.0
+            page.close()
+    assert not page_errors
+
+
 def test_layer_list_shows_where_labels_came_from(browser, tmp_path, page_errors):
     # an animated bundle records each layer's label source (bunraku animate --labels)
     rig = load(example_bundle_path())

@@ -38,7 +38,7 @@ def info_dict(rig: Rig, textures: list[str], labels: dict | None = None) -> dict
             for p in rig.parameters
         ],
         "layers": [
-            {"id": l.id, "name": l.name, "class": l.cls, "part": l.part,
+            {"id": l.id, "name": l.name, "class": l.cls, "part": l.part, "blend": l.blend,
              "vertex_count": l.mesh.vertex_count, "triangle_count": l.mesh.triangle_count,
              "box": list(l.box), "texture": textures[i], "label": labels.get(l.id)}
             for i, l in enumerate(rig.layers)
@@ -74,8 +74,9 @@ def _info(args) -> int:
     for l in d["layers"]:
         lab = l["label"] or {}
         src = f"{lab.get('source', '?')} {lab.get('confidence', 0):.2f}" if lab else "-"
+        blend = "" if l["blend"] == "normal" else f"  {l['blend']}"
         print(f"  {l['id']:<24} {l['class']:<22} {src:<12} {l['vertex_count']:>5} v {l['triangle_count']:>5} t  "
-              f"box {l['box']}")
+              f"box {l['box']}{blend}")
     return 0
 
 

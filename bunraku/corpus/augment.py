@@ -47,7 +47,7 @@ def mirror(rig: Rig) -> Rig:
         uv[:, 0] = 1.0 - uv[:, 0]
         layers.append(
             Layer(l.id, l.name, mirror_subclass(l.cls), l.texture[:, ::-1].copy(), (W - x - w, y, w, h),
-                  Mesh(v, l.mesh.triangles.copy(), uv), l.opacity, l.part)
+                  Mesh(v, l.mesh.triangles.copy(), uv), l.opacity, l.part, l.blend)
         )
     params = []
     for p in rig.parameters:
@@ -116,7 +116,7 @@ def recolor(rig: Rig, seed: int, mode: str = "hue", strength: float = 1.0) -> Ri
             pattern = tint[c] * (0.6 + 0.4 * noise)
             new = np.clip(np.rint(255.0 * lum * pattern / max(float(tint[c].max()), 1e-6)), 0, 255).astype(np.uint8)
         tex = np.concatenate([new, l.texture[..., 3:4]], axis=-1)
-        layers.append(Layer(l.id, l.name, l.cls, tex, l.box, copy.deepcopy(l.mesh), l.opacity, l.part))
+        layers.append(Layer(l.id, l.name, l.cls, tex, l.box, copy.deepcopy(l.mesh), l.opacity, l.part, l.blend))
     meta = copy.deepcopy(rig.meta)
     meta["augment"] = list(meta.get("augment", [])) + [f"recolor:{mode}:{seed}"]
     return Rig(copy.deepcopy(rig.canvas), layers, copy.deepcopy(rig.parameters), copy.deepcopy(rig.tracks), meta)
@@ -171,8 +171,7 @@ def _closeness(meta: dict, a: str, b: str) -> tuple[int, str]:
 
 
 def _mergeable(rig: Rig, a: Layer, b: Layer, tracks_of: dict) -> bool:
-    blends = rig.meta.get("blend_modes", {})
-    if blends.get(a.id, "normal") != "normal" or blends.get(b.id, "normal") != "normal":
+    if a.blend != "normal" or b.blend != "normal":
         return False
     return not any(t.opacity is not None or t.draw_order is not None for t in tracks_of[a.id] + tracks_of[b.id])
 

@@ -28,7 +28,7 @@ import numpy as np
 from bunraku.corpus.raster import Atlas, unpremultiply, warp
 from bunraku.corpus.source import SourceError, SourceModel, State, load_atlas
 from bunraku.corpus.taxonomy_rules import classify
-from bunraku.rig.model import Canvas, Layer, Mesh, Parameter, Rig, Track
+from bunraku.rig.model import BLEND_MODES, Canvas, Layer, Mesh, Parameter, Rig, Track
 from bunraku.rig.parameters import VOCAB_8, VOCAB_24, canonical_id
 
 MARGIN_PX = 2
@@ -312,6 +312,7 @@ def to_rig(
                 mesh=Mesh(frame(rest.vertices[i]), d.triangles, uvs),
                 opacity=float(rest.opacity[i]),
                 part=d.part,
+                blend=d.blend if d.blend in BLEND_MODES else "normal",
             )
         )
         src_of_layer.append(i)
@@ -363,9 +364,9 @@ def to_rig(
                 )
             )
 
-    blends = {
-        l.id: source.drawables[s].blend for l, s in zip(layers, src_of_layer) if source.drawables[s].blend != "normal"
-    }
+    # the Cubism 5.3 colour/alpha blend types have no equation here yet: kept by name, drawn as normal
+    newer = {l.id: source.drawables[s].blend for l, s in zip(layers, src_of_layer)
+             if source.drawables[s].blend not in BLEND_MODES}
     meta = {
         "importer": "bunraku.corpus",
         "source": {
@@ -378,7 +379,7 @@ def to_rig(
             "drawable_index": src_of_layer,
         },
         "parts": [{"id": p.id, "name": p.name, "parent": p.parent} for p in source.parts],
-        "blend_modes": blends,
+        "cubism53_blends": newer,
         "dropped": rep.dropped,
     }
     if not layers:
@@ -389,7 +390,11 @@ def to_rig(
     rep.vertices = sum(l.mesh.vertex_count for l in layers)
     rep.parameters = [p.id for p in params]
     rep.tracks = len(tracks)
-    if blends:
-        rep.notes.append(f"{len(blends)} layers use additive/multiply blending (kept as meta.blend_modes)")
+    blended = sum(l.blend != "normal" for l in layers)
+    if blended:
+        rep.notes.append(f"{blended} layers blend additively or by multiplying")
+    if newer:
+        rep.notes.append(f"{len(newer)} layers use Cubism 5.3 blend types, drawn as normal "
+                         "(kept as meta.cubism53_blends)")
     rep.seconds = time.perf_counter() - t0
     return rig, rep

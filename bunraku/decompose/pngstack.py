@@ -3,7 +3,8 @@
 Reading, in this order of precedence:
 
 1. ``stack.json`` (written by ``write_stack`` / ``bunraku decompose``): canvas size and,
-   per layer back to front, its file, name, class, box and static flag.
+   per layer back to front, its file, name, class, box, static flag and (when not
+   normal) blend mode.
 2. ``order.txt``: one file name per line, back to front (blank lines and ``#`` comments
    ignored); ``name.png X Y`` places a PNG smaller than the canvas with its top-left
    corner at canvas pixel (X, Y).
@@ -30,6 +31,7 @@ from bunraku.errors import UserError
 from bunraku.fsio import check_output, write_tree
 from bunraku.images import read_rgba
 from bunraku.rig.bundle import encode_png
+from bunraku.rig.model import BLEND_MODES
 from bunraku.rig.taxonomy import SUBCLASSES
 
 MANIFEST = "stack.json"
@@ -147,9 +149,12 @@ def _load_manifest(folder: Path) -> LayerStack:
                                 f"({texture.shape[1]}x{texture.shape[0]})")
             if entry["cls"] not in SUBCLASSES:
                 raise UserError(f"{where}.cls {entry['cls']!r} is not a taxonomy subclass")
+            blend = entry.get("blend", "normal")
+            if blend not in BLEND_MODES:
+                raise UserError(f"{where}.blend {blend!r} is not one of {', '.join(BLEND_MODES)}")
             layers.append(StackLayer(str(entry["name"]), entry["cls"], texture, box,
                                      static=bool(entry.get("static", False)),
-                                     part=str(entry.get("part", ""))))
+                                     part=str(entry.get("part", "")), blend=blend))
     except (KeyError, TypeError, ValueError, json.JSONDecodeError, RecursionError, OSError) as e:
         detail = str(e).splitlines()[0] if str(e) else ""
         raise UserError(f"{path}: malformed manifest ({type(e).__name__}: {detail})") from None
@@ -170,8 +175,11 @@ def write_stack(stack: LayerStack, out_dir: str | Path, force: bool = False) -> 
     for i, layer in enumerate(stack.layers):
         fname = f"{i:04d}.png"
         files[fname] = encode_png(layer.texture)
-        entries.append({"file": fname, "name": layer.name, "cls": layer.cls,
-                        "box": list(layer.box), "static": layer.static, "part": layer.part})
+        entry = {"file": fname, "name": layer.name, "cls": layer.cls,
+                 "box": list(layer.box), "static": layer.static, "part": layer.part}
+        if layer.blend != "normal":  # written only where it says something: older stacks stay byte-identical
+            entry["blend"] = layer.blend
+        entries.append(entry)
     doc = {"format": FORMAT, "version": VERSION, "width": stack.width,
            "height": stack.height, "source": stack.source, "notes": stack.notes,
            "layers": entries}

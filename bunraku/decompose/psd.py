@@ -34,6 +34,9 @@ from bunraku.decompose.stack import LayerStack, StackLayer
 from bunraku.errors import UserError
 
 _GROUP_MODES_OK = (BlendMode.PASS_THROUGH, BlendMode.NORMAL)
+#: A layer's own blend modes a rig draws (``Layer.blend``): over an opaque backdrop,
+#: Photoshop's Multiply and Linear Dodge (Add) are the Cubism multiply and additive.
+_LAYER_BLENDS = {BlendMode.NORMAL: "normal", BlendMode.MULTIPLY: "multiply", BlendMode.LINEAR_DODGE: "additive"}
 _SKIPPED_KINDS = ("adjustment",)
 #: A layer may extend past the canvas, but its stored pixels are decoded whole: more
 #: than this many is refused before decoding.
@@ -164,14 +167,16 @@ class _Walker:
             if layer.kind in _SKIPPED_KINDS:
                 self.notes.append(f"layer {where!r}: {layer.kind} layers are not supported; skipped")
                 continue
-            if layer.blend_mode != BlendMode.NORMAL:
+            blend = _LAYER_BLENDS.get(layer.blend_mode)
+            if blend is None:
+                blend = "normal"
                 self.notes.append(f"layer {where!r}: blend mode {layer.blend_mode.name} is not "
                                   "supported; composited as normal")
             for clip in layer.clip_layers:
                 self._merged.add(id(clip))
-            self._add(layer, where, groups, opacity)
+            self._add(layer, where, groups, opacity, blend)
 
-    def _add(self, layer, where: str, groups: list[str], opacity: float) -> None:
+    def _add(self, layer, where: str, groups: list[str], opacity: float, blend: str) -> None:
         _check_channels(layer, f"{self.path}: layer {where!r}", self.depth, self.version)
         x0, y0, x1, y1 = layer.bbox
         x0, y0 = max(x0, 0), max(y0, 0)
@@ -194,5 +199,5 @@ class _Walker:
             self.notes.append(f"layer {where!r}: name not recognised; classed {match.subclass}")
         self.layers.append(StackLayer(
             name=layer.name, cls=match.subclass, texture=texture, box=box,
-            static=match.background, part=groups[0] if groups else "",
+            static=match.background, part=groups[0] if groups else "", blend=blend,
         ))

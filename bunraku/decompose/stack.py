@@ -11,7 +11,8 @@ import numpy as np
 class StackLayer:
     """One layer. texture: (h, w, 4) uint8 straight alpha; box: (x, y, w, h) canvas pixels
     where the texture sits; cls: a taxonomy subclass id (``bunraku.rig.taxonomy``);
-    static: True for non-character content (backgrounds, props) that must not animate."""
+    static: True for non-character content (backgrounds, props) that must not animate;
+    blend: how it composites onto the layers below (``bunraku.rig.model.BLEND_MODES``)."""
 
     name: str
     cls: str
@@ -19,6 +20,7 @@ class StackLayer:
     box: tuple[int, int, int, int]
     static: bool = False
     part: str = ""
+    blend: str = "normal"
 
 
 @dataclass

@@ -62,6 +62,10 @@ class InpError(ValueError):
     """An .inp that a strict Inochi2D reader would reject; the message says where."""
 
 
+#: ``Layer.blend`` as Inochi2D's blend mode names (its LinearDodge adds, as Cubism's additive does).
+INOCHI_BLEND = {"normal": "Normal", "additive": "LinearDodge", "multiply": "Multiply"}
+
+
 def _axis(rig: Rig, pid: str) -> np.ndarray:
     """Axis points of a parameter in its own units: range ends plus every track key."""
     p = rig.parameter(pid)
@@ -99,7 +103,7 @@ def puppet_json(rig: Rig, name: str) -> dict:
                      "uvs": l.mesh.uvs.astype(np.float64).reshape(-1).tolist(),
                      "indices": l.mesh.triangles.reshape(-1).astype(int).tolist(),
                      "origin": [0.0, 0.0]},
-            "textures": [i, NO_TEXTURE, NO_TEXTURE], "blend_mode": "Normal",
+            "textures": [i, NO_TEXTURE, NO_TEXTURE], "blend_mode": INOCHI_BLEND[l.blend],
             "tint": [1.0, 1.0, 1.0], "screenTint": [0.0, 0.0, 0.0], "emissionStrength": 1.0,
             "opacity": float(l.opacity) if l.opacity > 0 else 1.0,
             "mask_threshold": 0.5, "masks": [],

@@ -28,11 +28,12 @@ from bunraku.export.checks import (
     require_u16_meshes,
 )
 from bunraku.export.plan import Binding, LayerPlan, cu_scale, plan
-from bunraku.rig.model import Rig
+from bunraku.rig.model import BLEND_MODES, Rig
 
 #: moc3 ids are fixed 64-byte fields holding a NUL-terminated string.
 MAX_ID_BYTES = 63
-#: Art-mesh flag bit 2: double-sided (set on nearly every mesh of Live2D's samples).
+#: Art-mesh flag bit 2: double-sided (set on nearly every mesh of Live2D's samples). Bits
+#: 0-1 hold the blend mode, 0 normal, 1 additive, 2 multiply: ``BLEND_MODES``' order.
 FLAG_DOUBLE_SIDED = 1 << 2
 
 #: The Core snaps a parameter value to a key closer than 10**-decimal_places (measured:
@@ -305,7 +306,7 @@ def build_moc3(rig: Rig, texture_index: list[int], atlas_uvs: list[np.ndarray],
     s["art_mesh.parent_part_indices"] = ids.layer_part
     s["art_mesh.parent_deformer_indices"] = innermost
     s["art_mesh.texture_indices"] = [int(t) for t in texture_index]
-    s["art_mesh.drawable_flags"] = [FLAG_DOUBLE_SIDED] * n_meshes
+    s["art_mesh.drawable_flags"] = [FLAG_DOUBLE_SIDED | BLEND_MODES.index(l.blend) for l in rig.layers]
     s["art_mesh.position_index_counts"] = n_verts  # py-moc3 label swap: vertex counts
     s["art_mesh.uv_begin_indices"] = uv_begin
     s["art_mesh.position_index_begin_indices"] = idx_begin

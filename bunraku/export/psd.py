@@ -15,6 +15,7 @@ from pathlib import Path
 from PIL import Image
 from psd_tools import PSDImage
 from psd_tools.api.layers import Group, PixelLayer
+from psd_tools.constants import BlendMode
 
 from bunraku.errors import UserError
 from bunraku.export.checks import canvas_size, require_boxes, require_layers, require_text
@@ -33,6 +34,10 @@ MAX_PSD_COORD = 2**31 - 1
 MAX_PSD_PIXELS = min(3072 * 4096, MAX_PIXELS)
 #: psd-tools holds names in 255-character fields.
 MAX_NAME = 255
+
+
+#: ``Layer.blend`` as Photoshop's blend modes (Linear Dodge (Add) adds, as Cubism's additive does).
+PSD_BLEND = {"normal": BlendMode.NORMAL, "additive": BlendMode.LINEAR_DODGE, "multiply": BlendMode.MULTIPLY}
 
 
 def _name_ok(what: str, name: str) -> bool:
@@ -95,6 +100,7 @@ def build_psd(rig: Rig) -> PSDImage:
         layer = _named(PixelLayer.frompil(Image.fromarray(l.texture), parent,
                                           name=name if ok else "?", top=y, left=x), name, ok)
         layer.opacity = int(round(255 * l.opacity))
+        layer.blend_mode = PSD_BLEND[l.blend]
     return psd
 
 

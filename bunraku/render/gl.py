@@ -116,6 +116,15 @@ def output_size(rig: Rig, size: int | None) -> tuple[int, int]:
     return max(1, round(w * s)), max(1, round(h * s))
 
 
+#: The Cubism blend equations on premultiplied colour (``bunraku.rig.model.Layer.blend``)
+#: as (source rgb, destination rgb, source alpha, destination alpha) factors.
+_BLEND_FUNCS = {
+    "normal": (moderngl.ONE, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ONE, moderngl.ONE_MINUS_SRC_ALPHA),
+    "additive": (moderngl.ONE, moderngl.ONE, moderngl.ZERO, moderngl.ONE),
+    "multiply": (moderngl.DST_COLOR, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ZERO, moderngl.ONE),
+}
+
+
 class Renderer:
     """A rig prepared for drawing many frames (textures and index buffers uploaded once)."""
 
@@ -188,6 +197,7 @@ class Renderer:
                 if entry is None or p.opacity[i] <= 0.0:
                     continue
                 tex, first, n_idx = entry
+                ctx.blend_func = _BLEND_FUNCS[self.rig.layers[i].blend]
                 tex.use(0)
                 prog["u_opacity"].value = float(p.opacity[i])
                 self._vao.render(moderngl.TRIANGLES, vertices=n_idx, first=first)

@@ -40,7 +40,10 @@ from bunraku.rig.model import (
     validate,
 )
 
-FORMAT_VERSION = 1
+#: The format written. Version 2 added each layer's ``blend``; a version 1 bundle is read
+#: with its blend modes taken from ``meta.blend_modes`` (where the importer kept them).
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 RIG_JSON = "rig.json"
 BUFFER_NAME = "rig.bin"
 _DTYPES = {"float32": np.dtype("<f4"), "uint32": np.dtype("<u4")}
@@ -69,9 +72,23 @@ class BundleError(UserError, ValueError):
         self.message = message
 
 
+def _migrate_blends(meta: dict) -> tuple[dict, dict[str, str]]:
+    """Version 1 -> 2: the importer's ``meta.blend_modes`` ({layer id: mode}) moves to
+    the layers; entries that are not a known mode read as normal. Returns the meta
+    without it and the modes."""
+    from bunraku.rig.model import BLEND_MODES
+
+    old = meta.get("blend_modes") if isinstance(meta, dict) else None
+    if not isinstance(old, dict):
+        return meta, {}
+    rest = {k: v for k, v in meta.items() if k != "blend_modes"}
+    return rest, {k: v for k, v in old.items() if isinstance(k, str) and v in BLEND_MODES}
+
+
 @lru_cache(maxsize=1)
 def schema() -> dict:
-    """The JSON Schema of rig.json (format version 1)."""
+    """The JSON Schema of rig.json (format version 2; a version 1 document is one with no
+    layer ``blend``)."""
     return json.loads(resources.files("bunraku.rig").joinpath("schema.json").read_text())
 
 
@@ -124,6 +141,7 @@ def rig_to_files(rig: Rig, texture_paths: list[str] | None = None) -> dict[str, 
                 "class": l.cls,
                 "part": l.part,
                 "opacity": float(l.opacity),
+                "blend": l.blend,
                 "box": list(l.box),
                 "texture": tex,
                 "mesh": {
@@ -439,9 +457,10 @@ def load(path: Path | str) -> Rig:
     asset = doc.get("asset")
     if not isinstance(asset, dict) or "version" not in asset:
         raise BundleError(src, "asset.version: missing schema version")
-    if asset.get("version") != FORMAT_VERSION:
+    version = asset.get("version")
+    if type(version) is not int or version not in READABLE_VERSIONS:
         raise BundleError(
-            src, f"asset.version: schema version {_clip(repr(asset.get('version')), 40)} is not supported "
+            src, f"asset.version: schema version {_clip(repr(version), 40)} is not supported "
             f"(this is {FORMAT_VERSION})"
         )
     problem = _tree_problem(doc, MAX_DEPTH)
@@ -470,6 +489,13 @@ def load(path: Path | str) -> Rig:
         _check_layout(accessors, size, src)
         arrays = [_read_array(f, acc, shape, what, src) for what, acc, shape in accessors]
 
+    meta = doc.get("meta", {})
+    if version == 1:
+        if any("blend" in d for d in doc["layers"]):
+            raise BundleError(src, "layers: a version 1 bundle has no layer blend (that is version 2)")
+        meta, old = _migrate_blends(meta)
+        for d in doc["layers"]:
+            d["blend"] = old.get(d["id"], "normal")
     layers = []
     for i, d in enumerate(doc["layers"]):
         verts, tris, uvs = arrays[3 * i : 3 * i + 3]
@@ -487,6 +513,7 @@ def load(path: Path | str) -> Rig:
                 mesh=Mesh(verts, tris.astype(np.int32), uvs),
                 opacity=float(d.get("opacity", 1.0)),
                 part=d.get("part", ""),
+                blend=d.get("blend", "normal"),
             )
         )
     tracks = []
@@ -516,7 +543,7 @@ def load(path: Path | str) -> Rig:
             for i, p in enumerate(doc["parameters"])
         ],
         tracks=tracks,
-        meta=doc.get("meta", {}),
+        meta=meta,
     )
     try:
         validate(rig)

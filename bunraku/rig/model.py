@@ -62,6 +62,10 @@ class Canvas:
         return np.asarray(v, np.float64) * self.scale + c
 
 
+#: Layer blend modes (``Layer.blend``), in the order of the moc3 flag values 0, 1, 2.
+BLEND_MODES = ("normal", "additive", "multiply")
+
+
 @dataclass
 class Mesh:
     """A layer's triangle mesh.
@@ -98,6 +102,9 @@ class Layer:
     cls: a taxonomy subclass id such as ``"eyes/iris_l"`` (see ``bunraku.rig.taxonomy``).
     opacity: rest opacity in [0, 1].
     part: the source rig's part / group name, if any (kept for merging and display).
+    blend: how the layer composites onto what is below it (``BLEND_MODES``, the Cubism
+        equations on premultiplied colour): ``normal`` (over), ``additive`` (rgb += src,
+        alpha kept), ``multiply`` (rgb = src·dst + dst·(1 - src alpha), alpha kept).
     """
 
     id: str
@@ -108,6 +115,7 @@ class Layer:
     mesh: Mesh
     opacity: float = 1.0
     part: str = ""
+    blend: str = "normal"
 
     def __post_init__(self) -> None:
         self.texture = np.ascontiguousarray(self.texture, np.uint8)
@@ -282,6 +290,8 @@ def validate(rig: Rig) -> None:
             _check_coords(arr, f"{where}.mesh.{name}")
         if not (0.0 <= l.opacity <= 1.0):
             raise RigError(f"{where}.opacity: {l.opacity} is outside [0, 1]")
+        if l.blend not in BLEND_MODES:
+            raise RigError(f"{where}.blend: {l.blend!r} is not one of {', '.join(BLEND_MODES)}")
     check_totals(sum(l.mesh.vertex_count for l in rig.layers), sum(l.mesh.triangle_count for l in rig.layers))
     pids = set()
     for i, p in enumerate(rig.parameters):

@@ -85,7 +85,7 @@ def generated_mesh_rig(rig, budget: int = 110, seed: int = 0):
     for i, l in enumerate(rig.layers):
         m = layer_mesh(l.texture, l.box, rig.canvas, budget=budget, seed=seed + i)
         if m.vertex_count:
-            layers.append(Layer(l.id, l.name, l.cls, l.texture, l.box, m, l.opacity, l.part))
+            layers.append(Layer(l.id, l.name, l.cls, l.texture, l.box, m, l.opacity, l.part, l.blend))
             new_mesh[l.id] = (l.mesh, m)
     tracks = []
     for t in rig.tracks:

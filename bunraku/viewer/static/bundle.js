@@ -2,7 +2,10 @@
 // plus one PNG per layer. The checks mirror bunraku/rig/bundle.py's load() so a broken
 // bundle fails here with one sentence naming the file and the field, as it does in Python.
 
-export const FORMAT_VERSION = 1;
+export const FORMAT_VERSION = 2;
+// Version 1 bundles have no layer blend: their importer kept it in meta.blend_modes.
+export const READABLE_VERSIONS = [1, 2];
+export const BLEND_MODES = ["normal", "additive", "multiply"];
 
 export class BundleError extends Error {
   constructor(file, message) {
@@ -74,7 +77,7 @@ function finiteList(list, what, n) {
 
 // Parses rig.json's document and the buffer into the plain rig the viewer uses:
 // {canvas: {width, height}, parameters: [{id, name, min, default, max}],
-//  layers: [{id, name, cls, part, opacity, box, texture, vertices: Float32Array (2N, frame
+//  layers: [{id, name, cls, part, opacity, blend, box, texture, vertices: Float32Array (2N, frame
 //  units), triangles: Uint32Array (3M), uvs: Float32Array (2N)}],
 //  tracks: [{layer, parameter, keys: number[], offsets: Float32Array (K*N*2, frame units),
 //  opacity: number[]|null, draw_order: number[]|null}], meta}.
@@ -85,7 +88,7 @@ export function parseRig(doc, buffer, bufferName = "rig.bin") {
   check(asset && typeof asset === "object" && "version" in asset, src, "asset.version: missing schema version");
   check(asset.format === "bunraku", src, `asset.format: ${JSON.stringify(asset.format)} is not "bunraku"`);
   check(
-    asset.version === FORMAT_VERSION,
+    READABLE_VERSIONS.includes(asset.version),
     src,
     `asset.version: schema version ${JSON.stringify(asset.version)} is not supported (this is ${FORMAT_VERSION})`,
   );
@@ -114,6 +117,8 @@ export function parseRig(doc, buffer, bufferName = "rig.bin") {
     return { id: p.id, name: p.name || "", min: lo, default: d, max: hi };
   });
 
+  const oldBlends = asset.version === 1 && doc.meta && typeof doc.meta === "object" && doc.meta.blend_modes
+    && typeof doc.meta.blend_modes === "object" ? doc.meta.blend_modes : {};
   const lids = new Map();
   const layers = doc.layers.map((d, i) => {
     const what = `layers[${i}]`;
@@ -132,9 +137,15 @@ export function parseRig(doc, buffer, bufferName = "rig.bin") {
     check(typeof d.texture === "string" && d.texture.length > 0, src, `${what}.texture: missing`);
     const opacity = d.opacity === undefined ? 1.0 : d.opacity;
     check(typeof opacity === "number" && opacity >= 0 && opacity <= 1, src, `${what}.opacity: ${opacity} is outside [0, 1]`);
+    let blend = d.blend === undefined ? "normal" : d.blend;
+    if (asset.version === 1) {
+      check(d.blend === undefined, src, `${what}.blend: a version 1 bundle has no layer blend (that is version 2)`);
+      blend = BLEND_MODES.includes(oldBlends[d.id]) ? oldBlends[d.id] : "normal";
+    }
+    check(BLEND_MODES.includes(blend), src, `${what}.blend: ${JSON.stringify(blend)} is not one of ${BLEND_MODES.join(", ")}`);
     lids.set(d.id, nv);
     return {
-      id: d.id, name: d.name || d.id, cls: d.class || "", part: d.part || "", opacity,
+      id: d.id, name: d.name || d.id, cls: d.class || "", part: d.part || "", opacity, blend,
       box: d.box, texture: d.texture, vertices, triangles, uvs,
     };
   });

@@ -217,9 +217,15 @@ class Renderer {
       const [first, count] = this.triRange[i];
       if (!opts.visible[i] || pose.opacity[i] <= 0 || count === 0) continue;
       gl.uniform1f(lp.u.u_opacity, pose.opacity[i]);
+      // the Cubism blend equations on premultiplied colour, as bunraku.render draws them
+      const mode = this.rig.layers[i].blend;
+      if (mode === "additive") gl.blendFuncSeparate(gl.ONE, gl.ONE, gl.ZERO, gl.ONE);
+      else if (mode === "multiply") gl.blendFuncSeparate(gl.DST_COLOR, gl.ONE_MINUS_SRC_ALPHA, gl.ZERO, gl.ONE);
+      else gl.blendFunc(gl.ONE, gl.ONE_MINUS_SRC_ALPHA);
       gl.bindTexture(gl.TEXTURE_2D, this.textures[i]);
       gl.drawElements(gl.TRIANGLES, count, gl.UNSIGNED_INT, 4 * first);
     }
+    gl.blendFunc(gl.ONE, gl.ONE_MINUS_SRC_ALPHA);
     const fp = this.flatProg;
     if (opts.mesh || opts.arrows) {
       gl.useProgram(fp.p);
