@@ -227,8 +227,15 @@ def test_errors(tmp_path, example):
     with pytest.raises(UserError, match="no layers"):
         cubism_files(empty, "x")
     big = Rig(example.canvas, example.layers[:1], example.parameters)
-    with pytest.raises(UserError, match="does not fit a 256x256 atlas"):
-        atlas.pack(big, max_size=256, max_atlases=1)
+    (h, w) = big.layers[0].texture.shape[:2]
+    assert max(w, h) > 256 - 2 * atlas.MARGIN
+    # a layer larger than a page is scaled down to fit it, named in a note
+    at = atlas.pack(big, max_size=256, max_atlases=1)
+    (note,) = at.notes
+    assert f"{w}x{h} scaled down" in note and at.images[0].shape == (256, 256, 4)
+    assert max(at.sizes[0]) == 256 - 2 * atlas.MARGIN
+    (uv,) = at.uvs(big)
+    assert uv.min() >= 0 and uv.max() <= 1
     many = Rig(example.canvas, example.layers, example.parameters)
     with pytest.raises(UserError, match="more than 1 atlases"):
         atlas.pack(many, max_size=512, max_atlases=1)

@@ -10,7 +10,7 @@ import pytest
 
 from bunraku.errors import UserError
 from bunraku.example import example_bundle_path
-from bunraku.export.inochi2d import InpError, export_inochi2d, inp_bytes, read_inp
+from bunraku.export.inochi2d import InpError, export_inochi2d, inp_bytes, premultiplied_u8, read_inp
 from bunraku.export.verify import random_poses
 from bunraku.rig import Canvas, Layer, Mesh, Parameter, Poser, Rig, load
 
@@ -31,7 +31,10 @@ def test_container_and_counts(example, puppet):
     assert doc["physics"] == {"pixelsPerMeter": 1000, "gravity": 9.8}
     assert len(puppet.parts) == len(example.layers) == len(puppet.textures)
     for part, l in zip(puppet.parts, example.layers):
-        np.testing.assert_array_equal(puppet.textures[part["textures"][0]], l.texture)
+        stored = puppet.textures[part["textures"][0]]
+        np.testing.assert_array_equal(stored, premultiplied_u8(l.texture))
+        # premultiplied, as Inochi2D blends: a fully transparent texel is zero, colour <= alpha
+        assert not stored[stored[..., 3] == 0].any() and (stored[..., :3] <= stored[..., 3:4]).all()
         assert len(part["mesh"]["indices"]) == 3 * l.mesh.triangle_count
     # back to front: inox2d draws the highest zsort first
     z = [p["zsort"] for p in puppet.parts]
@@ -42,9 +45,11 @@ def test_container_and_counts(example, puppet):
     assert n_deform == len(moved)
     for p in doc["param"]:
         ax = p["axis_points"][0]
-        assert ax[0] == 0.0 and ax[-1] == 1.0 and p["axis_points"][1] == [0.0]
+        # two Y points, each value repeated along Y: inox2d evaluates a single one to NaN
+        assert ax[0] == 0.0 and ax[-1] == 1.0 and p["axis_points"][1] == [0.0, 1.0]
         for b in p["bindings"]:
             assert len(b["values"]) == len(ax) and len(b["isSet"]) == len(ax)
+            assert all(r[0] == r[1] for r in b["values"]) and all(r == [True, True] for r in b["isSet"])
 
 
 def test_round_trip_vertices(example, puppet):

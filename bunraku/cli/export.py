@@ -41,13 +41,13 @@ def _name(bundle: str, given: str | None) -> str:
 
 
 def run_export(rig, bundle: str, fmt: str, out: Path, name: str | None = None, force: bool = False,
-               max_atlases: int | None = None, verify: int = 0) -> None:
+               max_atlases: int | None = None, verify: int = 0, atlas_size: int | None = None) -> None:
     """Export and report: the one path for ``bunraku export`` and ``bunraku rig --export``."""
     from bunraku.export import export
 
     name = _name(bundle, name)
     t0 = time.perf_counter()
-    options = {"max_atlases": max_atlases} if fmt == "cubism" else {}
+    options = {"max_atlases": max_atlases, "atlas_size": atlas_size} if fmt == "cubism" else {}
     try:
         res = export(rig, fmt, out, name=name, overwrite=force, **options)
     except OSError as e:  # a parent that is a file, a name too long, no permission, a full disk
@@ -78,7 +78,8 @@ def run_export(rig, bundle: str, fmt: str, out: Path, name: str | None = None, f
 def _export(args) -> int:
     check_args(args.verify, args.max_atlases)
     rig = load_bundle(args.bundle)
-    run_export(rig, args.bundle, args.to, Path(args.output), args.name, args.force, args.max_atlases, args.verify)
+    run_export(rig, args.bundle, args.to, Path(args.output), args.name, args.force, args.max_atlases, args.verify,
+               args.atlas)
     return 0
 
 
@@ -99,7 +100,10 @@ def register(sub) -> None:
     p.add_argument("--name", help="model / file name (default: the bundle's name)")
     p.add_argument("--force", action="store_true", help="replace existing output")
     p.add_argument("--max-atlases", type=int, default=8, metavar="N",
-                   help="cubism: most 4096x4096 texture atlases allowed (default 8)")
+                   help="cubism: most texture atlas pages allowed (default 8)")
+    p.add_argument("--atlas", type=int, choices=(2048, 4096, 8192), default=4096, metavar="SIZE",
+                   help="cubism: atlas page side, 2048, 4096 (default) or 8192 (VTube Studio takes up to 8192); "
+                   "a layer larger than a page is scaled down to fit, with a warning naming it")
     p.add_argument("--verify", type=int, nargs="?", const=200, default=0, metavar="N",
                    help="cubism: compare the official Core with bunraku's pose at rest, every "
                         "key and N random poses (default 200) and print the errors")

@@ -21,14 +21,16 @@ class Exported:
     details: dict[str, str] = field(default_factory=dict)
 
 
-def _cubism(rig, out_dir: Path, *, name: str, overwrite: bool = False, max_atlases: int | None = None) -> Exported:
+def _cubism(rig, out_dir: Path, *, name: str, overwrite: bool = False, max_atlases: int | None = None,
+            atlas_size: int | None = None) -> Exported:
     """``out_dir`` becomes a Cubism 3 model folder (replaced whole with ``overwrite``,
     if it is a previous Cubism export)."""
     from bunraku.export import atlas
     from bunraku.export.cubism import export_cubism
 
     res = export_cubism(rig, out_dir, name=name, force=overwrite,
-                        max_atlases=atlas.MAX_ATLASES if max_atlases is None else max_atlases)
+                        max_atlases=atlas.MAX_ATLASES if max_atlases is None else max_atlases,
+                        atlas_size=atlas.MAX_ATLAS if atlas_size is None else atlas_size)
     return Exported(Path(out_dir), res.files, res.model3, list(res.warnings), {"moc3": res.moc3})
 
 

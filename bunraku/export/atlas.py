@@ -1,7 +1,9 @@
 """Pack layer textures into power-of-two texture atlases for Cubism.
 
 Each layer texture is copied 1:1 (no resampling) into a shelf of a square power-of-two
-atlas with a transparent margin around it. The colour of every fully transparent texel
+atlas with a transparent margin around it; a texture larger than a page (with its
+margin) is first scaled down to fit, by area averaging of premultiplied colour, and
+named in ``Atlas.notes`` (its mesh's UVs are relative, so they need no change). The colour of every fully transparent texel
 (inside a layer and in its margin) is set to the nearest opaque texel's colour: the
 official renderer filters straight-alpha texels and multiplies by alpha afterwards, so
 black transparent texels would darken edges.
@@ -18,8 +20,10 @@ from bunraku.errors import UserError
 from bunraku.export.checks import require_layers
 from bunraku.rig.model import Rig
 
-#: Largest atlas side: what every Cubism runtime and VTube Studio accept.
+#: Default atlas side: what every Cubism runtime accepts.
 MAX_ATLAS = 4096
+#: The page sizes offered (``--atlas``): VTube Studio takes up to 8192.
+ATLAS_SIZES = (2048, 4096, 8192)
 #: Smallest atlas side worth making.
 MIN_ATLAS = 256
 #: Transparent texels kept around every layer so mipmaps and bilinear filtering of one
@@ -32,17 +36,20 @@ MAX_ATLASES = 8
 @dataclass
 class Atlas:
     """images: (S, S, 4) uint8 straight-alpha RGBA per atlas.
-    placement: per layer (atlas index, x, y) of its texture's top-left texel, atlas px."""
+    placement: per layer (atlas index, x, y) of its texture's top-left texel, atlas px.
+    sizes: per layer (w, h) of its texture in the atlas (smaller than the layer's own
+    where it was scaled down to fit). notes: one line per scaled-down layer."""
 
     images: list[np.ndarray]
     placement: list[tuple[int, int, int]]
+    sizes: list[tuple[int, int]]
+    notes: list[str]
 
     def uvs(self, rig: Rig) -> list[np.ndarray]:
         """Per layer (N, 2) float64 UVs into its atlas, image space (v down)."""
         out = []
-        for l, (a, x, y) in zip(rig.layers, self.placement):
+        for l, (a, x, y), (w, h) in zip(rig.layers, self.placement, self.sizes):
             s = float(self.images[a].shape[0])
-            h, w = l.texture.shape[:2]
             uv = l.mesh.uvs.astype(np.float64)
             out.append(np.stack([(x + uv[:, 0] * w) / s, (y + uv[:, 1] * h) / s], axis=1))
         return out
@@ -107,18 +114,37 @@ def require_uvs(rig: Rig) -> None:
             )
 
 
+def fit_texture(texture: np.ndarray, max_side: int) -> np.ndarray:
+    """``texture`` (h, w, 4) uint8 straight alpha, scaled down (aspect kept) so that its
+    longer side is at most ``max_side`` px: area averaging of premultiplied colour, so
+    no dark fringe appears where opaque and transparent texels meet. Unchanged if it fits."""
+    h, w = texture.shape[:2]
+    if max(w, h) <= max_side:
+        return texture
+    k = max_side / max(w, h)
+    size = (max(1, min(max_side, round(w * k))), max(1, min(max_side, round(h * k))))
+    f = texture.astype(np.float32) / 255.0
+    f[..., :3] *= f[..., 3:4]
+    small = cv2.resize(f, size, interpolation=cv2.INTER_AREA)
+    a = small[..., 3:4]
+    small[..., :3] = np.where(a > 1e-6, small[..., :3] / np.maximum(a, 1e-6), 0.0)
+    return np.clip(np.rint(small * 255.0), 0, 255).astype(np.uint8)
+
+
 def pack(rig: Rig, max_size: int = MAX_ATLAS, max_atlases: int = MAX_ATLASES) -> Atlas:
-    """Pack every layer's texture; raise UserError when they do not fit the budget or a
-    UV leaves its texture."""
+    """Pack every layer's texture into ``max_size`` px pages, scaling down those larger
+    than a page; raise UserError when they do not fit ``max_atlases`` pages or a UV
+    leaves its texture."""
     require_layers(rig)
     require_uvs(rig)
-    sizes = [(l.texture.shape[1], l.texture.shape[0]) for l in rig.layers]
-    for l, (w, h) in zip(rig.layers, sizes):
-        if w + 2 * MARGIN > max_size or h + 2 * MARGIN > max_size:
-            raise UserError(
-                f"layer {l.id!r}: texture {w}x{h} does not fit a {max_size}x{max_size} atlas "
-                f"with its {MARGIN}px margin"
-            )
+    textures, notes = [], []
+    for l in rig.layers:
+        tex = fit_texture(l.texture, max_size - 2 * MARGIN)
+        if tex is not l.texture:
+            notes.append(f"layer {l.id!r}: texture {l.texture.shape[1]}x{l.texture.shape[0]} scaled down to "
+                         f"{tex.shape[1]}x{tex.shape[0]} to fit a {max_size}x{max_size} atlas page")
+        textures.append(tex)
+    sizes = [(t.shape[1], t.shape[0]) for t in textures]
     order = sorted(range(len(sizes)), key=lambda i: (-sizes[i][1], -sizes[i][0], i))
     atlases: list[tuple[int, dict]] = []
     left = order
@@ -143,11 +169,11 @@ def pack(rig: Rig, max_size: int = MAX_ATLAS, max_atlases: int = MAX_ATLASES) ->
         img = np.zeros((side, side, 4), np.uint8)
         for i, (x, y) in placed.items():
             w, h = sizes[i]
-            tex = rig.layers[i].texture
+            tex = textures[i]
             x0, y0 = x - MARGIN, y - MARGIN
             region = np.zeros((h + 2 * MARGIN, w + 2 * MARGIN, 4), np.uint8)
             region[MARGIN : MARGIN + h, MARGIN : MARGIN + w] = tex
             img[y0 : y0 + region.shape[0], x0 : x0 + region.shape[1]] = _bleed(region)
             placement[i] = (a, x, y)
         images.append(img)
-    return Atlas(images, placement)  # type: ignore[arg-type]
+    return Atlas(images, placement, sizes, notes)  # type: ignore[arg-type]

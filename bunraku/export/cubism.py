@@ -208,12 +208,15 @@ def _json(obj: dict) -> bytes:
     return (json.dumps(obj, indent="\t", ensure_ascii=False) + "\n").encode("utf-8")
 
 
-def cubism_files(rig: Rig, name: str, max_atlases: int = atlas_mod.MAX_ATLASES) -> tuple[dict[str, bytes], list[str]]:
+def cubism_files(rig: Rig, name: str, max_atlases: int = atlas_mod.MAX_ATLASES,
+                 atlas_size: int = atlas_mod.MAX_ATLAS) -> tuple[dict[str, bytes], list[str]]:
     """{relative path: bytes} of the model folder, and the warnings to show. A rig the
-    format cannot hold is refused (UserError) before anything is built."""
+    format cannot hold is refused (UserError) before anything is built. ``atlas_size``:
+    the texture page side (``atlas.ATLAS_SIZES``)."""
     check_rig(rig)
     warnings = unknown_parameter_warnings(rig)
-    at = atlas_mod.pack(rig, max_atlases=max_atlases)
+    at = atlas_mod.pack(rig, max_size=atlas_size, max_atlases=max_atlases)
+    warnings += at.notes
     layer_tex = [a for a, _, _ in at.placement]
     moc = build_moc3(rig, layer_tex, at.uvs(rig), plan(rig))
     validate_moc3(moc, n_textures=len(at.images))
@@ -233,13 +236,13 @@ def cubism_files(rig: Rig, name: str, max_atlases: int = atlas_mod.MAX_ATLASES) 
 
 
 def export_cubism(rig: Rig, out_dir: str | Path, name: str | None = None, force: bool = False,
-                  max_atlases: int = atlas_mod.MAX_ATLASES) -> CubismExport:
+                  max_atlases: int = atlas_mod.MAX_ATLASES, atlas_size: int = atlas_mod.MAX_ATLAS) -> CubismExport:
     """Write the model folder ``out_dir`` atomically (with ``force`` it replaces only a
     previous Cubism export: ``bunraku.fsio``);
     the returned ``warnings`` are for the caller to show."""
     out = Path(out_dir)
     name = model_name(name or out.name)
-    files, warnings = cubism_files(rig, name, max_atlases)
+    files, warnings = cubism_files(rig, name, max_atlases, atlas_size)
     write_tree(files, out, overwrite=force, kind="cubism")
     return CubismExport({k: len(v) for k, v in files.items()}, f"{name}.moc3",
                         f"{name}.model3.json", warnings)

@@ -14,6 +14,14 @@ the Part's opacity (``offsetOpacity *= value`` in the reference implementation),
 opacity track becomes the factor ``track / rest`` (``track`` itself, on a Part of
 opacity 1, when the rest opacity is 0): exact for one opacity parameter per layer; with
 several, Inochi2D multiplies where the runtime adds.
+
+Two things the format's readers need that its name does not say (measured against
+Inochi2D 0.8.7 and inox2d, issue #25): textures are stored **premultiplied** (Inochi2D
+blends with ``GL_ONE, GL_ONE_MINUS_SRC_ALPHA``, as its own writer premultiplies; a
+fully transparent texel is zero), and a 1-D parameter gets **two** Y axis points, 0 and
+1, with every value and ``isSet`` entry repeated along Y (inox2d's interpolation divides
+by the Y span and gives NaN for a single point; Inochi2D's deforms are the same either
+way).
 """
 
 from __future__ import annotations
@@ -120,23 +128,24 @@ def puppet_json(rig: Rig, name: str) -> dict:
             n_ax = ax.size
 
             def binding(kind: str, vals: list) -> dict:
-                return {"node": uuid, "param_name": kind, "values": vals,
-                        "isSet": [[True] for _ in range(n_ax)], "interpolate_mode": "Linear"}
+                # each X value repeated at both Y axis points (see the module docstring)
+                return {"node": uuid, "param_name": kind, "values": [[v, v] for v in vals],
+                        "isSet": [[True, True] for _ in range(n_ax)], "interpolate_mode": "Linear"}
 
             if np.any(t.offsets != 0):
                 off = _at(t.keys, t.offsets * s, ax)  # (A, N, 2) px
-                bindings.append(binding("deform", [[np.round(o, 5).tolist()] for o in off]))
+                bindings.append(binding("deform", [np.round(o, 5).tolist() for o in off]))
             if t.opacity is not None:
                 rest = float(rig.layers[li].opacity)
                 op = np.clip(_at(t.keys, t.opacity, ax), 0.0, 1.0) / (rest if rest > 0 else 1.0)
-                bindings.append(binding("opacity", [[float(v)] for v in op]))
+                bindings.append(binding("opacity", [float(v) for v in op]))
             if t.draw_order is not None:
                 dz = -_at(t.keys, t.draw_order - li, ax)  # further front = lower zsort
-                bindings.append(binding("zSort", [[float(v)] for v in dz]))
+                bindings.append(binding("zSort", [float(v) for v in dz]))
         params.append({
             "uuid": PARAM_UUID0 + pi, "name": p.id, "is_vec2": False,
             "min": [float(p.min), 0.0], "max": [float(p.max), 1.0],
-            "defaults": [float(p.default), 0.0], "axis_points": [norm, [0.0]],
+            "defaults": [float(p.default), 0.0], "axis_points": [norm, [0.0, 1.0]],
             "merge_mode": "Additive", "bindings": bindings,
         })
     return {
@@ -153,7 +162,8 @@ def puppet_json(rig: Rig, name: str) -> dict:
 
 
 def binding_values(rig: Rig) -> int:
-    """How many numbers the parameter bindings of ``puppet_json`` hold."""
+    """How many numbers the parameter bindings of ``puppet_json`` hold (each value twice:
+    at both Y axis points)."""
     axis: dict[str, set[float]] = {p.id: {float(p.min), float(p.max)} for p in rig.parameters}
     clamp = {p.id: p.clamp for p in rig.parameters}
     for t in rig.tracks:
@@ -162,7 +172,7 @@ def binding_values(rig: Rig) -> int:
     for t in rig.tracks:
         per_point = (2 * t.offsets.shape[1] if np.any(t.offsets != 0) else 0) \
             + (t.opacity is not None) + (t.draw_order is not None)
-        total += len(axis[t.parameter]) * per_point
+        total += 2 * len(axis[t.parameter]) * per_point
     return total
 
 
@@ -185,6 +195,14 @@ def check_rig(rig: Rig) -> None:
         )
 
 
+def premultiplied_u8(texture: np.ndarray) -> np.ndarray:
+    """(h, w, 4) uint8 straight alpha -> the same with RGB multiplied by alpha (rounded;
+    a fully transparent texel is zero): how Inochi2D stores and blends textures."""
+    a = texture[..., 3:4].astype(np.uint32)
+    rgb = (texture[..., :3].astype(np.uint32) * a + 127) // 255
+    return np.concatenate([rgb.astype(np.uint8), texture[..., 3:4]], axis=-1)
+
+
 def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
     """The whole .inp file; UserError for a rig Inochi2D cannot hold (check_rig)."""
     check_rig(rig)
@@ -193,7 +211,7 @@ def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
     out.write(MAGIC + struct.pack(">I", len(payload)) + payload)
     out.write(TEX_MAGIC + struct.pack(">I", len(rig.layers)))
     for l in rig.layers:
-        png = encode_png(l.texture)
+        png = encode_png(premultiplied_u8(l.texture))
         out.write(struct.pack(">IB", len(png), 0) + png)
     return out.getvalue()
 
@@ -203,8 +221,8 @@ def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
 
 @dataclass
 class Puppet:
-    """What the reader found: the JSON, the decoded textures, and the parts in
-    document order (root's children)."""
+    """What the reader found: the JSON, the decoded textures (as stored: premultiplied
+    RGBA), and the parts in document order (root's children)."""
 
     doc: dict
     textures: list[np.ndarray]
