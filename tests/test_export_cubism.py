@@ -297,3 +297,7 @@ def test_the_idle_blink_shuts_the_eye_at_zero_not_at_its_minimum():
             if c["Id"] in ("ParamEyeLOpen", "ParamEyeROpen"):
                 values = c["Segments"][1::3]
                 assert min(values) == want and max(values) == 1.0
+        # a loop without a jump: every curve ends where it starts, at the motion's duration
+        for c in motion["Curves"]:
+            seg = c["Segments"]
+            assert seg[1] == seg[-1] and seg[0] == 0 and seg[-2] == motion["Meta"]["Duration"], c["Id"]
