@@ -128,7 +128,13 @@ def main() -> int:
     phases[f"{len(passes)} forward passes (shipped, fp32)"] = median_time(lambda: predict_passes(ckpt.model, ckpt.vocab, char, passes), a.reps, warmup=0)
     phases[f"{len(passes)} forward passes (shipped, bf16)"] = median_time(
         lambda: predict_passes(ckpt.model, ckpt.vocab, char, passes, bf16=True), a.reps, warmup=0)
-    animated = animate_rig(rig, ckpt, static)
+    from bunraku.animate.closure import EYE_PARAMS, with_eye_closure
+
+    shut = [np.zeros((len(char.vertices), 2), np.float32) for _ in EYE_PARAMS]
+    phases["geometric blink (both eyes' shut keys)"] = median_time(
+        lambda: [with_eye_closure(char.vertices, char.starts, char.cls, pid, o) for pid, o in zip(EYE_PARAMS, shut)],
+        a.reps, warmup=1)
+    animated = animate_rig(rig, ckpt, static, eye_closure=True)
     with tempfile.TemporaryDirectory() as d:
         phases["write bundle"] = median_time(lambda: save(animated, Path(d) / "x.bunraku", overwrite=True), a.reps, warmup=0)
     # The shipped model has no appearance term (``animate_rig`` runs no encoder for it);
@@ -136,7 +142,8 @@ def main() -> int:
     app = phases["appearance features"] if ckpt.model.cfg.appearance else 0.0
     # per character, as for the checkpoint: loading the models is once a process (printed apart)
     load_s = phases.pop("load the recogniser, the segmentation network and the encoder")
-    rest = phases["mesh construction"] + phases["layer recognition (every layer from pixels)"] + phases["write bundle"]
+    rest = (phases["mesh construction"] + phases["layer recognition (every layer from pixels)"]
+            + phases["geometric blink (both eyes' shut keys)"] + phases["write bundle"])
     n = len(passes)
     total = rest + app + phases[f"{n} forward passes (shipped, fp32)"]
     total_bf16 = rest + app + phases[f"{n} forward passes (shipped, bf16)"]
