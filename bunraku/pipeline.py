@@ -111,12 +111,15 @@ def prepare(path: str | Path, keep_mesh: bool = False) -> Prepared:
 
 
 def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool = False,
-            timings: dict | None = None, labels: str = "auto", blink: str = BLINK_DEFAULT) -> Rig:
+            timings: dict | None = None, labels: str = "auto", blink: str = BLINK_DEFAULT,
+            sway: bool = True) -> Rig:
     """Stage 2: the prepared rig, its layers labelled (``labels``: ``auto``, ``names`` or
     ``pixels``, ``bunraku.recognize.label_rig``), with the checkpoint's keypose tracks
     (default: the shipped checkpoint). ``blink``: ``geometric`` shuts each eye from its
     own white, iris and lash layers (``bunraku.animate.closure``), ``model`` leaves the
-    blink to the checkpoint. ``timings`` (if given) receives seconds per phase."""
+    blink to the checkpoint. ``sway``: hair layers get ParamHairFront/Side/Back tracks for
+    a runtime's physics (``bunraku.animate.sway``). ``timings`` (if given) receives seconds
+    per phase."""
     if blink not in BLINKS:
         raise UserError(f"--blink {blink}: one of {', '.join(BLINKS)}")
     from bunraku.animate.checkpoint import load as load_ckpt
@@ -130,6 +133,10 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
     inner: dict = {"labels": t1 - t0}
     rig = animate_rig(labelled, ckpt, prepared.static, keep_tracks=prepared.own_mesh, bf16=bf16,
                       timings=inner, eye_closure=blink == "geometric")
+    if sway:
+        from bunraku.animate.sway import with_hair_sway
+
+        rig = with_hair_sway(rig, prepared.static)
     validate(rig)
     if timings is not None:
         timings.update(inner)
@@ -139,8 +146,8 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
 def animate_to_bundle(input_path: str | Path, output: str | Path, checkpoint: str | Path | None = None,
                       keep_mesh: bool = False, force: bool = False, bf16: bool = False,
                       timings: dict | None = None, labels: str = "auto",
-                      blink: str = BLINK_DEFAULT) -> tuple[Rig, list[str]]:
-    """prepare + animate (``labels``, ``blink``: see ``animate``) + save the bundle at ``output``;
+                      blink: str = BLINK_DEFAULT, sway: bool = True) -> tuple[Rig, list[str]]:
+    """prepare + animate (``labels``, ``blink``, ``sway``: see ``animate``) + save the bundle at ``output``;
     returns the rig and the notes for the user. ``timings`` (if given) receives seconds
     per phase."""
     from bunraku.rig.bundle import save
@@ -150,7 +157,7 @@ def animate_to_bundle(input_path: str | Path, output: str | Path, checkpoint: st
     prepared = prepare(input_path, keep_mesh)
     t1 = time.perf_counter()
     inner: dict = {}
-    rig = animate(prepared, checkpoint, bf16, inner, labels, blink)
+    rig = animate(prepared, checkpoint, bf16, inner, labels, blink, sway)
     t2 = time.perf_counter()
     save(rig, out, overwrite=force)
     t3 = time.perf_counter()

@@ -36,8 +36,9 @@ def test_animate_psd_writes_all_13_passes(tmp_path, example_paths, capsys):
     assert main(["animate", str(psd), "-o", str(out)]) == 0
     rig = load_bundle(out)
     params = {t.parameter for t in rig.tracks}
-    assert params == set(VOCAB_8)
-    keys = {(t.parameter, float(k)) for t in rig.tracks for k in t.keys}
+    sway = {"ParamHairFront", "ParamHairSide", "ParamHairBack"}  # bunraku.animate.sway, for physics
+    assert params == set(VOCAB_8) | sway
+    keys = {(t.parameter, float(k)) for t in rig.tracks for k in t.keys if t.parameter not in sway}
     p = {q.id: q for q in rig.parameters}
     non_rest = {(pid, k) for pid, k in keys if abs(k - p[pid].default) > 1e-9}
     assert len(non_rest) == 13

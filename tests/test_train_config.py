@@ -75,8 +75,8 @@ def _recipe(argv: list[str]):
 
 def test_shipped_checkpoint_predicts_bit_for_bit_as_before(tmp_path):
     out = tmp_path / "a.bunraku"
-    # the checkpoint's own field: the blink as the model predicts it (--blink model)
-    assert main(["animate", EXAMPLE, "-o", str(out), "--blink", "model"]) == 0
+    # the checkpoint's own field: the blink as the model predicts it, no hair sway added
+    assert main(["animate", EXAMPLE, "-o", str(out), "--blink", "model", "--no-sway"]) == 0
     from bunraku.rig.bundle import load as load_bundle
 
     h = hashlib.sha256()

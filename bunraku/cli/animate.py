@@ -11,7 +11,7 @@ from bunraku.pipeline import BLINK_DEFAULT, BLINKS, animate_to_bundle, export_di
 
 def _animate(args) -> int:
     rig, notes = animate_to_bundle(args.input, args.output, args.checkpoint, args.keep_mesh, args.force, args.bf16,
-                                   labels=args.labels, blink=args.blink)
+                                   labels=args.labels, blink=args.blink, sway=not args.no_sway)
     for n in notes:
         print(f"note: {n}")
     moving = len({t.layer for t in rig.tracks})
@@ -35,7 +35,7 @@ def _rig(args) -> int:
         elif export_dir.exists() and not args.force:
             raise OutputExistsError(export_dir)
     rig, notes = animate_to_bundle(args.input, args.output, args.checkpoint, False, args.force, args.bf16,
-                                   labels=args.labels, blink=args.blink)
+                                   labels=args.labels, blink=args.blink, sway=not args.no_sway)
     for n in notes:
         print(f"note: {n}")
     print(f"wrote {args.output} ({len(rig.layers)} layers, {len(rig.tracks)} tracks)")
@@ -64,6 +64,9 @@ def _common(p) -> None:
                    help="how the eyes shut: from each eye's own white, iris and lash layers (geometric: "
                    "the lid comes down onto the lower lid, the white and iris vanish under it) or as the "
                    f"Stage 2 model predicts (model); default {BLINK_DEFAULT}")
+    p.add_argument("--no-sway", action="store_true",
+                   help="no hair sway parameters (by default every hair layer gets ParamHairFront/Side/Back "
+                   "tracks, bending about its root, for a runtime's physics to drive)")
 
 
 def register(sub) -> None:
