@@ -31,9 +31,10 @@ SWAY = 0.12
 
 
 def with_hair_sway(rig: Rig, static: set[str] | None = None) -> Rig:
-    """``rig`` with a sway track for every hair layer (not in ``static``) at the range
-    ends and rest of its ``SWAY_PARAMS`` parameter (-1, 0, 1: added with the standard
-    range where the rig lacks it; a rig's own range is kept, and the ends carry ∓/±). A parameter the rig already has tracks for (an imported rig's own sway) is left
+    """``rig`` with a sway track for every hair layer (not in ``static``), keyed at the
+    minimum, rest and maximum of its ``SWAY_PARAMS`` parameter: the rig's own range where
+    it has the parameter, else the standard -1, 0, 1 (the parameter is added). The
+    maximum bends the layer right, the minimum left. A parameter the rig already has tracks for (an imported rig's own sway) is left
     as it is."""
     static = static or set()
     have = {p.id: p for p in rig.parameters}

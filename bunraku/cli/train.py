@@ -297,7 +297,7 @@ def register(sub) -> None:
                    help="skip the pixel score (the artist's pixel change reproduced per key, rendered from the "
                    "bundles; with --cv, BUNDLES give the rigs of the packs' characters)")
     p.add_argument("--sheets", default=None, metavar="DIR",
-                   help="write a contact sheet per character (artist | ours | difference at every scored key)")
+                   help="write a contact sheet per character (rest | artist | ours | difference at every scored key)")
     p.add_argument("--force", action="store_true", help="replace a --sheets folder this tool wrote")
     p.set_defaults(func=_eval)
 
