@@ -41,13 +41,19 @@ def test_the_lid_comes_down_onto_the_lower_lid_and_the_white_and_iris_vanish():
         np.testing.assert_allclose(shut[layer(i), 1], close, atol=1e-6)
         np.testing.assert_array_equal(off[layer(i), 0], 0.0)
     upper = shut[layer(3)]
-    middle = np.abs(v[layer(3), 0] - 0.1) < 1e-6
-    # the upper lid's middle comes down by the white's top-to-closing-line distance ...
-    np.testing.assert_allclose(off[layer(3)][middle, 1], close - 0.0, atol=1e-6)
-    # ... its corners stay, and it only moves down
-    corner = np.abs(v[layer(3), 0] - 0.1) >= 0.1
-    assert np.abs(off[layer(3)][corner]).max() < 1e-6 and (off[layer(3), 1] >= 0).all()
+    # the white's top is flat (y = 0): the whole upper lid comes down by the top-to-closing-
+    # line distance, straight down, and its lower edge lands on the line
+    np.testing.assert_allclose(off[layer(3), 1], close - 0.0, atol=1e-6)
     assert upper[:, 0].tolist() == v[layer(3), 0].tolist()
+    # an arched white (a lens, highest in the middle, its corners at mid-height): the lid's
+    # middle comes down the whole way, its corners only from mid-height to the line
+    arch = v.copy()
+    w = slice(st[1], st[2])
+    arch[w, 1] = 0.05 + (arch[w, 1] - 0.05) * (1 - ((arch[w, 0] - 0.1) / 0.1) ** 2)
+    off2 = eye_closure(arch, st, cls, "l")[layer(3), 1]
+    mid, corner = np.abs(v[layer(3), 0] - 0.1) < 1e-6, np.abs(v[layer(3), 0] - 0.1) > 0.1
+    assert off2[mid].min() > 0.95 * (close - 0.0)
+    np.testing.assert_allclose(off2[corner], close - 0.05, atol=1e-6)
     # the lower lid, the cheek and the other eye stay where they are
     for i in (0, 4, 5):
         assert not off[layer(i)].any()

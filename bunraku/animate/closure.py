@@ -13,11 +13,13 @@ highlights vanish under it. Here:
   centre lies below the eye's middle), else at ``CLOSE_AT`` of the box's height;
 - every white and iris vertex goes straight down or up onto the closing line: their
   triangles collapse to zero area, so nothing of them shows;
-- every lash vertex above the eye's middle comes down by the distance from the box's
-  top to the closing line, times ``1 - t²`` (t the vertex's horizontal position from the
-  box's centre, -1 and 1 at the box's corners, clipped): the lid's middle meets the line
-  and its corners stay where they are, as an anime lid closes in a downward arc. Lash
-  vertices below the middle (the lower lid) stay.
+- every lash vertex above the eye's middle comes down by the distance, in its column,
+  from the white's upper contour to the closing line (the contour read as the highest
+  white vertex in each of ``CONTOUR_BANDS`` column bands, linear between them and held
+  beyond the outer bands): the lid's lower edge, which follows that contour, lands on
+  the line, so the eye shuts in a line where the white was; where the white's corners
+  already lie near the line, the lid's corners hardly move. Lash vertices below the
+  middle (the lower lid) stay.
 
 Any other layer's keypose is left to the model.
 """
@@ -32,6 +34,8 @@ __all__ = ["CLOSE_AT", "EYE_PARAMS", "eye_closure"]
 EYE_PARAMS = {"ParamEyeLOpen": "l", "ParamEyeROpen": "r"}
 #: Without a lower lash, the closing line lies this far down the eye's box.
 CLOSE_AT = 0.8
+#: Column bands across the eye in which the white's upper contour is read.
+CONTOUR_BANDS = 12
 
 
 def eye_closure(vertices: np.ndarray, starts: np.ndarray, cls: list[str], side: str) -> np.ndarray | None:
@@ -56,12 +60,18 @@ def eye_closure(vertices: np.ndarray, starts: np.ndarray, cls: list[str], side: 
     for i in layers["white"] + layers["iris"]:
         a, b = starts[i], starts[i + 1]
         out[a:b, 1] = close - v[a:b, 1]
-    cx, half = (x0 + x1) / 2.0, max((x1 - x0) / 2.0, 1e-9)
+    # the white's upper contour: per column band, its highest vertex; the lid's lower edge
+    # follows it, and shutting brings that contour down onto the closing line
+    edges = np.linspace(x0, x1, CONTOUR_BANDS + 1)
+    band = np.clip(np.searchsorted(edges, pts[:, 0], side="right") - 1, 0, CONTOUR_BANDS - 1)
+    cols = [(0.5 * (edges[k] + edges[k + 1]), pts[band == k, 1].min()) for k in range(CONTOUR_BANDS)
+            if (band == k).any()]
+    col_x, col_top = (np.array(c) for c in zip(*cols))
     for i in layers["lash"]:
         a, b = starts[i], starts[i + 1]
-        t = np.clip((v[a:b, 0] - cx) / half, -1.0, 1.0)
+        reach = np.maximum(close - np.interp(v[a:b, 0], col_x, col_top), 0.0)
         above = v[a:b, 1] < middle
-        out[a:b, 1] = np.where(above, (close - y0) * (1.0 - t * t), 0.0)
+        out[a:b, 1] = np.where(above, reach, 0.0)
     return out.astype(np.float32)
 
 
