@@ -93,3 +93,28 @@ def test_the_example_psd_shuts_its_eyes(blink):
                 assert area < 1e-6 * rest_area, l.name
             else:
                 assert area > 0.05 * rest_area, l.name
+
+
+def test_an_eye_range_below_zero_is_keyed_shut_at_zero():
+    """Some real rigs let ParamEyeLOpen run to -0.5: the made blink is keyed at 0, so the
+    eye is shut at 0 (and stays shut below, where the runtime clamps to the first key)."""
+    import dataclasses
+
+    from bunraku.animate.infer import keypose_plan
+    from bunraku.example import example_psd_path
+    from bunraku.pipeline import animate, prepare
+    from bunraku.rig.model import Parameter
+    from bunraku.rig.parameters import STANDARD, VOCAB_8
+    from bunraku.rig.pose import pose
+
+    prepared = prepare(example_psd_path())  # a made rig declares no parameters: give it the 8, eyes to -0.5
+    params = [Parameter(pid, -0.5 if "EyeL" in pid or "EyeR" in pid else float(STANDARD[pid].min),
+                        float(STANDARD[pid].default), float(STANDARD[pid].max)) for pid in VOCAB_8]
+    wide = dataclasses.replace(prepared, rig=dataclasses.replace(prepared.rig, parameters=params))
+    plan = {pid: (p.min, keys) for pid, p, keys in keypose_plan(wide.rig, list(VOCAB_8))}
+    assert plan["ParamEyeLOpen"] == (-0.5, [0.0]) and plan["ParamAngleX"] == (-30.0, [-30.0, 30.0])
+    rig = animate(wide)
+    assert {tuple(t.keys) for t in rig.tracks if t.parameter == "ParamEyeLOpen"} == {(0.0, 1.0)}
+    shut, tight = pose(rig, {"ParamEyeLOpen": 0}), pose(rig, {"ParamEyeLOpen": -0.5})
+    for a, b in zip(shut.vertices, tight.vertices):
+        np.testing.assert_array_equal(a, b)

@@ -16,7 +16,7 @@ import torch
 
 from bunraku.animate.appearance import FeatureCache, get_encoder
 from bunraku.animate.checkpoint import Checkpoint
-from bunraku.animate.closure import with_eye_closure
+from bunraku.animate.closure import EYE_PARAMS, with_eye_closure
 from bunraku.animate.data import MODEL_INPUTS, Character, character_from_rig, collate, make_sample
 from bunraku.animate.model import KeyposeTransformer, displacement
 from bunraku.rig.model import Parameter, Rig, Track
@@ -40,7 +40,9 @@ def keypose_plan(rig: Rig, vocab: list[str]) -> list[tuple[str, Parameter, list[
     """(vocabulary id, the rig's Parameter or a standard one, non-rest keys) per parameter:
     the range's ends that differ from the default (both ends for the angles, the one
     non-rest end for [0, 1] parameters). A rig parameter whose canonical id is in the
-    vocabulary keeps its own id and declared range."""
+    vocabulary keeps its own id and declared range; an eye whose range goes on below 0
+    (to -0.5 on some real rigs, "shut tight") is keyed at 0, the shut eye, and the runtime
+    holds it shut below."""
     by_canon = {canonical_id(p.id): p for p in rig.parameters}
     plan = []
     for pid in vocab:
@@ -50,7 +52,8 @@ def keypose_plan(rig: Rig, vocab: list[str]) -> list[tuple[str, Parameter, list[
                 continue
             s = STANDARD[pid]
             p = Parameter(pid, float(s.min), float(s.default), float(s.max))
-        keys = [k for k in (p.min, p.max) if abs(k - p.default) > 1e-9]
+        lo = 0.0 if pid in EYE_PARAMS and p.min < 0.0 <= p.default else p.min
+        keys = [k for k in (lo, p.max) if abs(k - p.default) > 1e-9]
         plan.append((pid, p, keys))
     return plan
 
