@@ -208,7 +208,7 @@ def main() -> None:
 
         ckpt = load_ckpt(None)
         paths = [str(p) for p in find_bundles([args.bundles]) if bundle_name(p) in {n for n, _, _ in third}]
-        t_chars = characters_from_bundles(paths, ckpt.encoder)
+        t_chars, _ = characters_from_bundles(paths, ckpt.encoder)
         for k, v in stage2_rows(ModelPredictor(ckpt.model, ckpt.vocab), t_chars, {n: r for n, _, r in third},
                                 (rec, segnet, encoder)).items():
             s2.setdefault("third-party " + k, []).extend(v)

@@ -10,8 +10,9 @@ import pytest
 
 from bunraku.errors import UserError
 from bunraku.example import example_bundle_path
-from bunraku.export.inochi2d import InpError, export_inochi2d, inp_bytes, premultiplied_u8, read_inp
+from bunraku.export.inochi2d import InpError, export_inochi2d, inp_bytes, read_inp
 from bunraku.export.verify import random_poses
+from bunraku.render.textures import premultiply, quantize8
 from bunraku.rig import Canvas, Layer, Mesh, Parameter, Poser, Rig, load
 
 
@@ -32,7 +33,7 @@ def test_container_and_counts(example, puppet):
     assert len(puppet.parts) == len(example.layers) == len(puppet.textures)
     for part, l in zip(puppet.parts, example.layers):
         stored = puppet.textures[part["textures"][0]]
-        np.testing.assert_array_equal(stored, premultiplied_u8(l.texture))
+        np.testing.assert_array_equal(stored, quantize8(premultiply(l.texture)))
         # premultiplied, as Inochi2D blends: a fully transparent texel is zero, colour <= alpha
         assert not stored[stored[..., 3] == 0].any() and (stored[..., :3] <= stored[..., 3:4]).all()
         assert len(part["mesh"]["indices"]) == 3 * l.mesh.triangle_count

@@ -34,18 +34,18 @@ def with_hair_sway(rig: Rig, static: set[str] | None = None) -> Rig:
     """``rig`` with a sway track for every hair layer (not in ``static``), keyed at the
     minimum, rest and maximum of its ``SWAY_PARAMS`` parameter: the rig's own range where
     it has the parameter, else the standard -1, 0, 1 (the parameter is added). The
-    maximum bends the layer right, the minimum left. A parameter the rig already has tracks for (an imported rig's own sway) is left
-    as it is."""
+    maximum bends the layer right, the minimum left. A parameter the rig already has
+    tracks for (an imported rig's own sway) is left as it is."""
     static = static or set()
     have = {p.id: p for p in rig.parameters}
     tracked = {t.parameter for t in rig.tracks}
-    tracks, used = [], []
+    tracks, added = [], {}
     for layer in rig.layers:
         pid = SWAY_PARAMS.get(layer.cls)
         if pid is None or pid in tracked or layer.id in static or layer.mesh.vertex_count == 0:
             continue
-        p = have.get(pid) or Parameter(pid, float(STANDARD[pid].min), float(STANDARD[pid].default),
-                                      float(STANDARD[pid].max))
+        p = have.get(pid) or added.get(pid) or Parameter(
+            pid, float(STANDARD[pid].min), float(STANDARD[pid].default), float(STANDARD[pid].max))
         if not p.min < p.default < p.max:
             continue  # a range with no room either side of rest: no sway to give
         keys = np.array([p.min, p.default, p.max], np.float32)
@@ -59,13 +59,9 @@ def with_hair_sway(rig: Rig, static: set[str] | None = None) -> Rig:
         off[2, :, 0] = SWAY * height * t * t
         off[0, :, 0] = -off[2, :, 0]
         tracks.append(Track(layer.id, pid, keys, off))
-        if pid not in used:
-            used.append(pid)
+        if pid not in have:
+            added[pid] = p
     if not tracks:
         return rig
-    params = list(rig.parameters)
-    for pid in used:
-        if pid not in have:
-            s = STANDARD[pid]
-            params.append(Parameter(pid, float(s.min), float(s.default), float(s.max)))
-    return dataclasses.replace(rig, parameters=params, tracks=list(rig.tracks) + tracks)
+    return dataclasses.replace(rig, parameters=list(rig.parameters) + list(added.values()),
+                               tracks=list(rig.tracks) + tracks)

@@ -86,48 +86,54 @@ class KeyRenderer:
 
         self.rig, self.background = rig, background
         self._r = Renderer(rig, size)
+        self._starts = rig.vertex_starts()
         self._neutral = neutral_values(rig)
         self._rest_pose = self._r.poser(self._neutral)
         self._rest = self._frame(self._rest_pose)
-        self._artist: dict[tuple[str, float], np.ndarray] = {}
+        self._keys: dict[tuple[str, float], tuple | None] = {}
         self._ids = {canonical_id(p.id): p.id for p in rig.parameters}
 
     def _frame(self, pose: Pose) -> np.ndarray:
         return self._r.render_pose(pose, self.background)[..., :3].astype(np.int16)
 
-    def artist(self, param: str, q: float) -> np.ndarray:
-        """(H, W, 3) int16 frame of canonical ``param`` at ``q`` (the rig's units)."""
-        key = (param, float(q))
-        if key not in self._artist:
-            self._artist[key] = self._frame(self._r.poser({**self._neutral, self._ids[param]: q}))
-        return self._artist[key]
+    def key(self, record) -> tuple | None:
+        """The record's artist frame (H, W, 3) int16, its changed-pixel mask and the
+        artist's summed change there, drawn and measured once however many predictions
+        are scored; None when it changes fewer than ``MIN_CHANGED`` pixels."""
+        k = (record.param, float(record.q))
+        if k not in self._keys:
+            art = self._frame(self._r.poser({**self._neutral, self._ids[record.param]: record.q}))
+            d_rest = np.abs(self._rest - art)
+            changed = d_rest.max(axis=2) > CHANGE_GATE
+            scored = int(changed.sum()) >= MIN_CHANGED
+            self._keys[k] = (art, changed, max(float(d_rest[changed].sum()), 1.0)) if scored else None
+        return self._keys[k]
 
     def ours(self, offsets: np.ndarray) -> np.ndarray:
         """(H, W, 3) int16 frame of the neutral pose displaced by ``offsets`` (V, 2),
         frame units, every layer's vertices concatenated in rig order."""
         off = np.asarray(offsets, np.float64)
-        starts = self.rig.vertex_starts()
-        verts = [v + off[starts[i]:starts[i + 1]] for i, v in enumerate(self._rest_pose.vertices)]
+        st = self._starts
+        verts = [v + off[st[i]:st[i + 1]] for i, v in enumerate(self._rest_pose.vertices)]
         return self._frame(Pose(verts, self._rest_pose.opacity, self._rest_pose.order))
 
     def score(self, character: str, record, offsets: np.ndarray, frames: list | None = None) -> PixelKey | None:
         """The record's key scored for ``offsets``; None when the artist's key changes
         fewer than ``MIN_CHANGED`` pixels. With ``frames`` (a list), a scored key appends
         (label, rest, artist, ours, changed mask) to it for ``key_sheet``."""
-        art = self.artist(record.param, record.q)
-        d_rest = np.abs(self._rest - art)
-        changed = d_rest.max(axis=2) > CHANGE_GATE
-        n = int(changed.sum())
-        if n < MIN_CHANGED:
+        key = self.key(record)
+        if key is None:
             return None
+        art, changed, rest_change = key
         ours = self.ours(offsets)
         d_ours = np.abs(ours - art)
-        score = 1.0 - float(d_ours[changed].sum()) / max(float(d_rest[changed].sum()), 1.0)
+        score = 1.0 - float(d_ours[changed].sum()) / rest_change
         sq = float((d_ours.astype(np.float64) ** 2).sum())
         if frames is not None:
             frames.append((f"{record.param.removeprefix('Param')}={record.q:g}  {score:+.2f}",
                            self._rest, art, ours, changed))
-        return PixelKey(character, record.param, float(record.qbar), score, n, sq, int(art.shape[0] * art.shape[1]))
+        return PixelKey(character, record.param, float(record.qbar), score, int(changed.sum()), sq,
+                        int(art.shape[0] * art.shape[1]))
 
     def release(self) -> None:
         self._r.release()
@@ -197,8 +203,8 @@ def evaluate_pixels(predictors: dict, characters, rigs: dict, params: list[str] 
         frames: list = []
         try:
             for r in c.records:
-                if params and r.param not in params:
-                    continue
+                if (params and r.param not in params) or kr.key(r) is None:
+                    continue  # an unscored key is not predicted
                 for name, p in predictors.items():
                     vocab = getattr(p, "vocab", None)
                     if vocab is not None and r.param not in vocab:

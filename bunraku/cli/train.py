@@ -148,7 +148,7 @@ def _eval(args) -> int:
     ckpt = load_ckpt(args.checkpoint)
     from bunraku.train.pack import characters_from_bundles
 
-    chars = characters_from_bundles(args.bundles, ckpt.encoder)
+    chars, rigs = characters_from_bundles(args.bundles, ckpt.encoder)
     data_params = sorted({r.param for c in chars for r in c.records})
     unmapped = [p for p in data_params if p not in ckpt.vocab]
     model = ModelPredictor(ckpt.model, ckpt.vocab, recipe.train.bf16)
@@ -157,11 +157,10 @@ def _eval(args) -> int:
     s["unmapped_parameters"] = unmapped
     if not args.no_pixels:
         from bunraku.bench.pixels import evaluate_pixels, summarise_pixels
-        from bunraku.train.pack import rigs_for_characters
 
         with _sheets(args) as on_sheet:
-            keys = evaluate_pixels({"model": model}, chars, rigs_for_characters(args.bundles, chars), args.params,
-                                   on_sheet=on_sheet, sheet_method="model")
+            keys = evaluate_pixels({"model": model}, chars, rigs, args.params, on_sheet=on_sheet,
+                                   sheet_method="model")
         s["pixels"] = summarise_pixels(keys["model"])
     if args.json:
         print(json.dumps(s, indent=1))

@@ -13,8 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from bunraku.corpus.convert import HIDDEN_OPACITY, is_hit_area
-from bunraku.corpus.raster import Atlas, over, warp
+from bunraku.corpus.raster import Atlas, warp
 from bunraku.corpus.source import SourceModel, load_atlas
+from bunraku.render.textures import composite
 from bunraku.rig.model import Rig
 from bunraku.rig.pose import Poser
 
@@ -138,7 +139,7 @@ def source_composite(source: SourceModel, size: tuple[int, int], values: dict[st
                 cover = cover + a - cover * a
             img *= (1.0 - cover if d.inverted_mask else cover)[..., None]
         img *= np.float32(st.opacity[i])
-        over(out, img, d.blend)
+        composite(out, img, d.blend)
     return out
 
 

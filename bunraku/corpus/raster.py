@@ -229,17 +229,3 @@ def unpremultiply(prem: np.ndarray) -> np.ndarray:
         np.clip(out, 0.0, 255.0, out=out)
         res[s0:s1, c0:c1] = np.rint(out).astype(np.uint8)
     return res
-
-
-def over(dst: np.ndarray, src: np.ndarray, blend: str = "normal") -> None:
-    """Composite premultiplied ``src`` onto premultiplied ``dst`` in place, with the
-    Cubism blend equations: normal = "over"; additive: rgb += src.rgb, alpha kept;
-    multiply: rgb = src.rgb * dst.rgb + dst.rgb * (1 - src.a), alpha kept; any other
-    (the Cubism 5.3 types, kept as names only) as normal."""
-    if blend == "additive":
-        dst[..., :3] = np.minimum(dst[..., :3] + src[..., :3], 1.0)
-    elif blend == "multiply":
-        dst[..., :3] = src[..., :3] * dst[..., :3] + dst[..., :3] * (1.0 - src[..., 3:4])
-    else:
-        dst *= 1.0 - src[..., 3:4]
-        dst += src

@@ -18,6 +18,7 @@ import numpy as np
 
 from bunraku.errors import UserError
 from bunraku.export.checks import require_layers
+from bunraku.render.textures import premultiply, to_straight_uint8
 from bunraku.rig.model import Rig
 
 #: Default atlas side: what every Cubism runtime accepts.
@@ -123,12 +124,7 @@ def fit_texture(texture: np.ndarray, max_side: int) -> np.ndarray:
         return texture
     k = max_side / max(w, h)
     size = (max(1, min(max_side, round(w * k))), max(1, min(max_side, round(h * k))))
-    f = texture.astype(np.float32) / 255.0
-    f[..., :3] *= f[..., 3:4]
-    small = cv2.resize(f, size, interpolation=cv2.INTER_AREA)
-    a = small[..., 3:4]
-    small[..., :3] = np.where(a > 1e-6, small[..., :3] / np.maximum(a, 1e-6), 0.0)
-    return np.clip(np.rint(small * 255.0), 0, 255).astype(np.uint8)
+    return to_straight_uint8(cv2.resize(premultiply(texture), size, interpolation=cv2.INTER_AREA))
 
 
 def pack(rig: Rig, max_size: int = MAX_ATLAS, max_atlases: int = MAX_ATLASES) -> Atlas:

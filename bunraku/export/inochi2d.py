@@ -49,6 +49,7 @@ from bunraku.export.checks import (
     require_u16_meshes,
 )
 from bunraku.fsio import check_output, write_file
+from bunraku.render.textures import premultiply, quantize8
 from bunraku.rig.bundle import encode_png
 from bunraku.rig.model import Rig
 
@@ -195,14 +196,6 @@ def check_rig(rig: Rig) -> None:
         )
 
 
-def premultiplied_u8(texture: np.ndarray) -> np.ndarray:
-    """(h, w, 4) uint8 straight alpha -> the same with RGB multiplied by alpha (rounded;
-    a fully transparent texel is zero): how Inochi2D stores and blends textures."""
-    a = texture[..., 3:4].astype(np.uint32)
-    rgb = (texture[..., :3].astype(np.uint32) * a + 127) // 255
-    return np.concatenate([rgb.astype(np.uint8), texture[..., 3:4]], axis=-1)
-
-
 def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
     """The whole .inp file; UserError for a rig Inochi2D cannot hold (check_rig)."""
     check_rig(rig)
@@ -211,7 +204,7 @@ def inp_bytes(rig: Rig, name: str = "bunraku") -> bytes:
     out.write(MAGIC + struct.pack(">I", len(payload)) + payload)
     out.write(TEX_MAGIC + struct.pack(">I", len(rig.layers)))
     for l in rig.layers:
-        png = encode_png(premultiplied_u8(l.texture))
+        png = encode_png(quantize8(premultiply(l.texture)))  # premultiplied, as Inochi2D blends
         out.write(struct.pack(">IB", len(png), 0) + png)
     return out.getvalue()
 

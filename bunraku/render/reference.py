@@ -12,7 +12,14 @@ from __future__ import annotations
 import numpy as np
 
 from bunraku.render.gl import SUPERSAMPLE, output_size
-from bunraku.render.textures import composite_background, downsample2, mip_chain, premultiply, to_straight_uint8
+from bunraku.render.textures import (
+    composite,
+    composite_background,
+    downsample2,
+    mip_chain,
+    premultiply,
+    to_straight_uint8,
+)
 from bunraku.rig.model import Rig
 from bunraku.rig.pose import pose
 
@@ -102,13 +109,7 @@ def render_reference_premultiplied(rig: Rig, values: dict[str, float] | None = N
             layer_rgba[ys + y0, xs + x0] = colour
             filled[y0:y1, x0:x1] |= inside
         layer_rgba *= p.opacity[li]
-        # the Cubism blend equations (bunraku.rig.model.Layer.blend); the framebuffer clamps at 1
-        if layer.blend == "additive":
-            out[..., :3] = np.minimum(out[..., :3] + layer_rgba[..., :3], 1.0)
-        elif layer.blend == "multiply":
-            out[..., :3] = layer_rgba[..., :3] * out[..., :3] + out[..., :3] * (1.0 - layer_rgba[..., 3:4])
-        else:
-            out = layer_rgba + (1.0 - layer_rgba[..., 3:4]) * out
+        composite(out, layer_rgba, layer.blend)
     return downsample2(out)
 
 

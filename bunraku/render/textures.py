@@ -44,6 +44,21 @@ def to_straight_uint8(premultiplied: np.ndarray) -> np.ndarray:
     return out.astype(np.uint8)
 
 
+def composite(dst: np.ndarray, src: np.ndarray, blend: str = "normal") -> None:
+    """Composite premultiplied ``src`` onto premultiplied ``dst`` (both (..., 4) float,
+    [0, 1]) in place, with the Cubism blend equations (``bunraku.rig.model.Layer.blend``):
+    normal = over; additive: rgb += src rgb (clamped at 1, as a framebuffer is), alpha
+    kept; multiply: rgb = src rgb · dst rgb + dst rgb · (1 - src alpha), alpha kept. Any
+    other name (the Cubism 5.3 types the importer keeps by name only) composites as normal."""
+    if blend == "additive":
+        dst[..., :3] = np.minimum(dst[..., :3] + src[..., :3], 1.0)
+    elif blend == "multiply":
+        dst[..., :3] = src[..., :3] * dst[..., :3] + dst[..., :3] * (1.0 - src[..., 3:4])
+    else:
+        dst *= 1.0 - src[..., 3:4]
+        dst += src
+
+
 def downsample2(img: np.ndarray) -> np.ndarray:
     """2x2 box filter of an (2H, 2W, C) float image (the supersampling resolve)."""
     h, w = img.shape[0] // 2, img.shape[1] // 2

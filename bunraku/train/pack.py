@@ -306,17 +306,19 @@ def rigs_for_characters(paths: list[str], characters: list[Character]) -> dict:
     return out
 
 
-def characters_from_bundles(paths: list[str], encoder: str) -> list[Character]:
+def characters_from_bundles(paths: list[str], encoder: str) -> tuple[list[Character], dict]:
     """Characters (with records, grouped as packs group them) straight from bundles, for
-    scoring without a pack."""
+    scoring without a pack, and {character name: its Rig} (read once, for the pixel
+    score)."""
     from bunraku.animate.appearance import FeatureCache, get_encoder
     from bunraku.rig.bundle import load
 
     cache = FeatureCache(get_encoder(encoder))
-    out = []
+    out, rigs = [], {}
     for b in find_bundles(paths):
         rig = load(b)
         c = character_from_rig(rig, bundle_name(b), cache.features([l.texture for l in rig.layers]))
         c.group = bundle_group(b, rig)
         out.append(c)
-    return out
+        rigs[c.name] = rig
+    return out, rigs
