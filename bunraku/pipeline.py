@@ -12,13 +12,14 @@ from alpha; a bundle keeps its meshes with ``keep_mesh``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from bunraku.errors import UserError
 from bunraku.fsio import check_output
-from bunraku.rig.model import Canvas, Layer, Rig, validate
+from bunraku.rig.model import Canvas, Layer, Rig, prune_masks, validate
 
 #: Vertex budget of a generated layer mesh: the paper's 110 target vertices a layer.
 MESH_BUDGET = 110
@@ -71,15 +72,16 @@ def rig_from_stack(stack, seed: int = 0) -> tuple[Rig, set[str], list[str]]:
 
 
 def remesh(rig: Rig, seed: int = 0) -> Rig:
-    """The rig's layers with generated meshes (its tracks no longer apply: dropped)."""
+    """The rig's layers with generated meshes (its tracks no longer apply: dropped; a
+    layer left with no mesh is left out, and so are the masks that named it)."""
     from bunraku.mesh.alpha import layer_mesh
 
     layers = []
     for i, l in enumerate(rig.layers):
         mesh = layer_mesh(l.texture, l.box, rig.canvas, budget=MESH_BUDGET, seed=seed + i)
         if mesh.vertex_count:
-            layers.append(Layer(l.id, l.name, l.cls, l.texture, l.box, mesh, l.opacity, l.part, l.blend))
-    return Rig(rig.canvas, layers, list(rig.parameters), [], dict(rig.meta))
+            layers.append(dataclasses.replace(l, mesh=mesh))
+    return Rig(rig.canvas, prune_masks(layers), list(rig.parameters), [], dict(rig.meta))
 
 
 def prepare(path: str | Path, keep_mesh: bool = False) -> Prepared:
@@ -129,6 +131,11 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
     ckpt = load_ckpt(checkpoint)
     t0 = time.perf_counter()
     labelled, _ = label_rig(prepared.rig, labels, skip=prepared.static)
+    if not prepared.own_mesh:
+        from bunraku.animate.clipping import with_eye_masks
+
+        labelled, clip_notes = with_eye_masks(labelled)
+        prepared.notes.extend(clip_notes)
     t1 = time.perf_counter()
     inner: dict = {"labels": t1 - t0}
     rig = animate_rig(labelled, ckpt, prepared.static, keep_tracks=prepared.own_mesh, bf16=bf16,

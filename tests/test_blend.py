@@ -59,7 +59,7 @@ def test_the_bundle_keeps_blend_and_reads_version_1(tmp_path):
     save(rig, tmp_path / "b.bunraku")
     assert [l.blend for l in load(tmp_path / "b.bunraku").layers] == ["normal", "multiply", "additive"]
     doc = json.loads((tmp_path / "b.bunraku" / "rig.json").read_text())
-    assert doc["asset"]["version"] == 2 and [d["blend"] for d in doc["layers"]] == ["normal", "multiply", "additive"]
+    assert doc["asset"]["version"] == 3 and [d["blend"] for d in doc["layers"]] == ["normal", "multiply", "additive"]
 
     def variant(name, edit):
         dst = tmp_path / name
@@ -73,7 +73,7 @@ def test_the_bundle_keeps_blend_and_reads_version_1(tmp_path):
         d["asset"]["version"] = 1
         d["meta"] = {"blend_modes": {"shade": "multiply", "glow": "additive", "gone": "multiply"}, "keep": 1}
         for layer in d["layers"]:
-            del layer["blend"]
+            del layer["blend"], layer["masks"], layer["mask_inverted"]
 
     old = load(variant("v1.bunraku", as_v1))
     assert [l.blend for l in old.layers] == ["normal", "multiply", "additive"] and old.meta == {"keep": 1}

@@ -117,3 +117,98 @@ def test_opacity_tracks_multiply_exactly():
     for v in (0.0, 0.25, 0.6, 1.0):
         np.testing.assert_allclose(pup.opacities({"ParamEyeLOpen": v}),
                                    poser({"ParamEyeLOpen": v}).opacity, atol=1e-9)
+
+
+# -- clipping masks ------------------------------------------------------------------------
+
+
+def _quad_layer(cv: Canvas, lid: str, box, alpha: float = 1.0, **kw) -> Layer:
+    """A layer of one opaque quad (texture alpha ``alpha``) at canvas box ``box``."""
+    x, y, w, h = box
+    corners = cv.to_frame(np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]], np.float64))
+    tex = np.full((h, w, 4), 200, np.uint8)
+    tex[..., 3] = round(255 * alpha)
+    return Layer(lid, lid, "face/skin", tex, box,
+                 Mesh(corners, [[0, 1, 2], [0, 2, 3]], [[0, 0], [1, 0], [1, 1], [0, 1]]), **kw)
+
+
+def _masked_rig() -> Rig:
+    from bunraku.rig.model import validate
+
+    cv = Canvas(64, 64)
+    rig = Rig(cv, [
+        _quad_layer(cv, "skin", (16, 16, 32, 32)),
+        _quad_layer(cv, "hidden", (8, 8, 16, 16), opacity=0.0),  # a mask layer hidden at rest
+        _quad_layer(cv, "iris", (20, 20, 24, 24), masks=("skin",)),
+        _quad_layer(cv, "shade", (12, 12, 40, 40), masks=("skin", "hidden"), mask_inverted=True),
+    ], [Parameter("ParamAngleX", -30, 0, 30)])
+    validate(rig)
+    return rig
+
+
+def test_masks_point_to_their_mask_layers_parts():
+    rig = _masked_rig()
+    pup = read_inp(inp_bytes(rig))
+    uuid = [p["uuid"] for p in pup.parts]
+    assert pup.parts[0]["masks"] == [] and pup.parts[1]["masks"] == []
+    assert pup.parts[2]["masks"] == [{"source": uuid[0], "mode": "Mask"}]
+    assert pup.parts[3]["masks"] == [{"source": uuid[0], "mode": "DodgeMask"},
+                                     {"source": uuid[1], "mode": "DodgeMask"}]
+    assert pup.masks() == [[], [], [(0, "Mask")], [(0, "DodgeMask"), (1, "DodgeMask")]]
+    # one threshold on every part: Inochi2D reads the source's, inox2d the masked part's
+    assert {p["mask_threshold"] for p in pup.parts} == {0.5}
+    # the hidden mask layer: enabled (Inochi2D masks with it whatever its opacity), invisible
+    assert pup.parts[1]["enabled"] is True and pup.parts[1]["opacity"] == 0.0
+    np.testing.assert_array_equal(pup.opacities(), [1.0, 0.0, 1.0, 1.0])
+
+
+def test_a_rig_without_masks_writes_none(puppet):
+    assert all(p["masks"] == [] for p in puppet.parts)
+    assert {p["mask_threshold"] for p in puppet.parts} == {0.5}
+
+
+def test_reader_refuses_broken_masks():
+    data = inp_bytes(_masked_rig())
+    (n,) = struct.unpack_from(">I", data, 8)
+
+    def with_masks(masks) -> bytes:
+        doc = json.loads(data[12 : 12 + n])
+        doc["nodes"]["children"][2]["masks"] = masks
+        payload = json.dumps(doc).encode()
+        return data[:8] + struct.pack(">I", len(payload)) + payload + data[12 + n :]
+
+    read_inp(with_masks([{"source": 1000, "mode": "Mask"}]))
+    with pytest.raises(InpError, match="not a Part"):
+        read_inp(with_masks([{"source": 4242, "mode": "Mask"}]))
+    with pytest.raises(InpError, match="not a Part"):  # the root node is no drawable
+        read_inp(with_masks([{"source": 1, "mode": "Mask"}]))
+    with pytest.raises(InpError, match="mask mode"):
+        read_inp(with_masks([{"source": 1000, "mode": "Inverted"}]))
+    with pytest.raises(InpError, match="masks itself"):
+        read_inp(with_masks([{"source": 1002, "mode": "Mask"}]))
+    with pytest.raises(InpError, match="listed twice"):
+        read_inp(with_masks([{"source": 1000, "mode": "Mask"}] * 2))
+
+
+def test_a_real_models_masks(samples_dir):
+    """Mao (a Live2D sample) clips 27 drawables, five inverted, four by several masks, one
+    by a drawable hidden at rest: each Part lists its mask layers' Parts in order."""
+    from bunraku.corpus import find_models, load_source
+    from bunraku.corpus.convert import to_rig
+
+    (model,) = find_models(samples_dir / "Mao")
+    rig, _ = to_rig(load_source(model), max_size=256)
+    assert sum(bool(l.masks) for l in rig.layers) >= 20
+    assert any(l.mask_inverted for l in rig.layers) and any(len(l.masks) > 1 for l in rig.layers)
+    pup = read_inp(inp_bytes(rig))
+    uuids = {p["uuid"] for p in pup.parts}
+    modes = [[("DodgeMask" if l.mask_inverted else "Mask")] * len(l.masks) for l in rig.layers]
+    assert pup.masks() == [list(zip(m, md)) for m, md in zip(rig.mask_indices(), modes)]
+    assert all(m["source"] in uuids for p in pup.parts for m in p["masks"])
+    faded = {t.layer for t in rig.tracks if t.opacity is not None}
+    hidden = [i for i, l in enumerate(rig.layers) if l.opacity == 0 and l.id not in faded]
+    used = {m for ms in rig.mask_indices() for m in ms}
+    assert used & set(hidden)  # a mask drawable hidden at rest, kept as a mask layer
+    for i in hidden:
+        assert pup.parts[i]["enabled"] and pup.parts[i]["opacity"] == 0.0
+    np.testing.assert_allclose(pup.opacities(), Poser(rig)({}).opacity, atol=1e-6)

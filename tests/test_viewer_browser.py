@@ -351,7 +351,7 @@ def test_a_real_imported_rig_poses_and_draws_like_python(browser, samples_dir, t
 def test_multiply_layers_draw_as_the_offline_renderer_draws_them(browser, samples_dir, tmp_path, page_errors):
     """Mao's five multiply layers (``Layer.blend``) in WebGL2 against the moderngl
     renderer, and the same bundle written as format version 1 (modes in
-    ``meta.blend_modes``) read by the viewer the same way."""
+    ``meta.blend_modes``, no layer masks) read by the viewer the same way."""
     import dataclasses
     import json
 
@@ -367,16 +367,18 @@ def test_multiply_layers_draw_as_the_offline_renderer_draws_them(browser, sample
     doc["asset"]["version"] = 1
     doc["meta"]["blend_modes"] = {d["id"]: d.pop("blend") for d in doc["layers"] if d["blend"] != "normal"}
     for d in doc["layers"]:
-        d.pop("blend", None)
+        for k in ("blend", "masks", "mask_inverted"):  # version 1 has neither
+            d.pop(k, None)
     (old / "rig.json").write_text(json.dumps(doc))
-    flat = dataclasses.replace(rig, layers=[dataclasses.replace(l, blend="normal") for l in rig.layers])
-    for bundle in (tmp_path / "mao.bunraku", old):
+    bare = dataclasses.replace(rig, layers=[dataclasses.replace(l, masks=(), mask_inverted=False) for l in rig.layers])
+    for bundle, want in ((tmp_path / "mao.bunraku", rig), (old, bare)):
+        flat = dataclasses.replace(want, layers=[dataclasses.replace(l, blend="normal") for l in want.layers])
         with running(bundle) as s:
             page, state = viewer(browser, s.url, page_errors)
             assert state == "ready"
             view = downsample2(canvas(page).astype(np.float32) / 255)
             size = max(view.shape[:2])
-            ref = Renderer(rig, size=size).render_premultiplied(values(page))
+            ref = Renderer(want, size=size).render_premultiplied(values(page))
             wrong = Renderer(flat, size=size).render_premultiplied(values(page))
             assert psnr(view, ref, 1.0) >= MIN_PSNR and psnr(view, ref, 1.0) > psnr(view, wrong, 1.0) + 3.0
             page.close()
@@ -397,3 +399,113 @@ def test_layer_list_shows_where_labels_came_from(browser, tmp_path, page_errors)
         assert sum("· both 0.50" in t for t in texts) == len(rig.layers) - len(rig.layers) // 2
         assert not page_errors
         page.close()
+
+
+def _clip_box(rig: Rig, shape: tuple[int, ...]) -> tuple[slice, slice]:
+    """The rows and columns of an image of ``shape`` (the rig's aspect) that the clipped
+    layers' rest boxes cover, with a margin: where a mask can change anything."""
+    s = shape[1] / rig.canvas.width
+    boxes = np.array([l.box for l in rig.layers if l.masks], float)
+    x0, y0 = boxes[:, 0].min(), boxes[:, 1].min()
+    x1, y1 = (boxes[:, 0] + boxes[:, 2]).max(), (boxes[:, 1] + boxes[:, 3]).max()
+    m = 0.05 * max(rig.canvas.width, rig.canvas.height)
+    return (slice(max(0, int((y0 - m) * s)), int(np.ceil((y1 + m) * s))),
+            slice(max(0, int((x0 - m) * s)), int(np.ceil((x1 + m) * s))))
+
+
+@pytest.mark.corpus
+def test_clipping_masks_draw_as_the_offline_renderer_draws_them(browser, samples_dir, tmp_path, page_errors):
+    """Mao's clipped layers (``Layer.masks``: irises inside the eye whites, five inverted
+    masks, one mask layer hidden at rest) in WebGL2 against the moderngl renderer, at rest
+    and with both eyes shut, on the canvas and in the snapshot; the same rig with its masks
+    stripped draws measurably differently. Then the same bundle written as format version 2
+    (no mask fields) loads and draws unclipped, and one that names masks is refused."""
+    import dataclasses
+
+    from bunraku.corpus import find_models, load_source
+    from bunraku.corpus.convert import to_rig
+
+    rig, _ = to_rig(load_source(find_models(samples_dir / "Mao")[0]), max_size=512)
+    clipped = [l for l in rig.layers if l.masks]
+    assert len(clipped) >= 10 and any(l.mask_inverted for l in clipped)
+    mask_ids = {m for l in clipped for m in l.masks}
+    assert any(l.opacity == 0 for l in rig.layers if l.id in mask_ids)  # clips all the same
+    save(rig, tmp_path / "mao.bunraku")
+    rig = load(tmp_path / "mao.bunraku")
+    bare = dataclasses.replace(rig, layers=[dataclasses.replace(l, masks=(), mask_inverted=False) for l in rig.layers])
+    warnings = []
+    shut = {"ParamEyeLOpen": 0.0, "ParamEyeROpen": 0.0}
+    with running(tmp_path / "mao.bunraku") as s:
+        page, state = viewer(browser, s.url, page_errors)
+        # WebGL errors (a feedback loop, an unbound sampler) reach the console, not pageerror;
+        # the driver's performance notes about readPixels stalls do not count
+        page.on("console", lambda m: m.type in ("warning", "error") and "Performance" not in m.text
+                and warnings.append(m.text))
+        assert state == "ready"
+        texts = page.eval_on_selector_all("#layers small", "els => els.map((e) => e.textContent)")
+        assert sum(" · clipped by " in t or " · outside " in t for t in texts) == len(clipped)
+        for vals in ({}, shut):
+            page.evaluate("(v) => { window.bunraku.viewer.reset(); window.bunraku.setValues(v); }", vals)
+            view = downsample2(canvas(page).astype(np.float32) / 255)
+            size = max(view.shape[:2])
+            ref = Renderer(rig, size=size).render_premultiplied(values(page))
+            wrong = Renderer(bare, size=size).render_premultiplied(values(page))
+            crop = _clip_box(rig, view.shape)
+            got, off = psnr(view, ref, 1.0), psnr(view[crop], wrong[crop], 1.0)
+            print(f"canvas {vals or 'rest'}: {got:.1f} dB against the offline render, "
+                  f"{psnr(view[crop], ref[crop], 1.0):.1f} dB around the clipped layers, {off:.1f} dB there unclipped")
+            assert got >= MIN_PSNR and psnr(view[crop], ref[crop], 1.0) > off + 3.0
+        snap = pixels(page.evaluate("window.bunraku.snapshotPixels()")).astype(np.float32) / 255
+        ref = Renderer(rig).render_premultiplied(values(page))
+        assert snap.shape == ref.shape
+        print(f"snapshot, eyes shut: {psnr(snap, ref, 1.0):.1f} dB")
+        assert psnr(snap, ref, 1.0) >= MIN_PSNR
+        page.close()
+    assert not warnings, warnings[:5]
+
+    old = tmp_path / "mao-v2.bunraku"
+    shutil.copytree(tmp_path / "mao.bunraku", old)
+    doc = json.loads((old / "rig.json").read_text())
+    doc["asset"]["version"] = 2
+    for d in doc["layers"]:
+        del d["masks"], d["mask_inverted"]
+    (old / "rig.json").write_text(json.dumps(doc))
+    assert not any(l.masks for l in load(old).layers)
+    with running(old) as s:
+        page, state = viewer(browser, s.url, page_errors)
+        assert state == "ready"
+        view = downsample2(canvas(page).astype(np.float32) / 255)
+        ref = Renderer(bare, size=max(view.shape[:2])).render_premultiplied(values(page))
+        assert psnr(view, ref, 1.0) >= MIN_PSNR
+        page.close()
+    doc["layers"][0]["mask_inverted"] = False
+    (old / "rig.json").write_text(json.dumps(doc))
+    with running(old) as s:
+        page, state = viewer(browser, s.url, page_errors)
+        assert state == "error"
+        msg = page.text_content("#error-message")
+        assert "rig.json: layers: a version 2 bundle has no layer masks (that is version 3)" in msg, msg
+        page.close()
+    assert not page_errors
+
+
+@pytest.mark.parametrize("how", ["unknown", "itself", "twice", "inverted alone"])
+def test_bad_layer_masks_show_a_readable_error(browser, tmp_path, how, page_errors):
+    bundle = tmp_path / "b.bunraku"
+    save(load(example_bundle_path()), bundle)  # written as version 3
+    doc = json.loads((bundle / "rig.json").read_text())
+    assert doc["asset"]["version"] == 3
+    d = doc["layers"][2]
+    d["masks"] = {"unknown": ["nope"], "itself": [d["id"]], "twice": [doc["layers"][0]["id"]] * 2,
+                  "inverted alone": []}[how]
+    d["mask_inverted"] = how == "inverted alone"
+    want = {"unknown": '.masks: no layer "nope"', "itself": ".masks: a layer cannot clip itself",
+            "twice": ".masks: a mask layer is listed twice", "inverted alone": ".mask_inverted: set without masks"}[how]
+    (bundle / "rig.json").write_text(json.dumps(doc))
+    with running(bundle) as s:
+        page, state = viewer(browser, s.url, page_errors)
+        assert state == "error"
+        msg = page.text_content("#error-message")
+        assert f"rig.json: layers[2] ({json.dumps(d['id'])}){want}" in msg, msg
+        page.close()
+    assert not page_errors

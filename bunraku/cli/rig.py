@@ -39,6 +39,7 @@ def info_dict(rig: Rig, textures: list[str], labels: dict | None = None) -> dict
         ],
         "layers": [
             {"id": l.id, "name": l.name, "class": l.cls, "part": l.part, "blend": l.blend,
+             "opacity": l.opacity, "masks": list(l.masks), "mask_inverted": l.mask_inverted,
              "vertex_count": l.mesh.vertex_count, "triangle_count": l.mesh.triangle_count,
              "box": list(l.box), "texture": textures[i], "label": labels.get(l.id)}
             for i, l in enumerate(rig.layers)
@@ -75,6 +76,10 @@ def _info(args) -> int:
         lab = l["label"] or {}
         src = f"{lab.get('source', '?')} {lab.get('confidence', 0):.2f}" if lab else "-"
         blend = "" if l["blend"] == "normal" else f"  {l['blend']}"
+        if l["masks"]:
+            blend += f"  {'outside' if l['mask_inverted'] else 'clipped by'} {', '.join(l['masks'])}"
+        if l["opacity"] == 0:
+            blend += "  hidden at rest"
         print(f"  {l['id']:<24} {l['class']:<22} {src:<12} {l['vertex_count']:>5} v {l['triangle_count']:>5} t  "
               f"box {l['box']}{blend}")
     return 0

@@ -17,6 +17,7 @@ the input is left alone; the random ones take a seed and are deterministic.
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import cv2
 import numpy as np
@@ -46,8 +47,8 @@ def mirror(rig: Rig) -> Rig:
         uv = l.mesh.uvs.copy()
         uv[:, 0] = 1.0 - uv[:, 0]
         layers.append(
-            Layer(l.id, l.name, mirror_subclass(l.cls), l.texture[:, ::-1].copy(), (W - x - w, y, w, h),
-                  Mesh(v, l.mesh.triangles.copy(), uv), l.opacity, l.part, l.blend)
+            dataclasses.replace(l, cls=mirror_subclass(l.cls), texture=l.texture[:, ::-1].copy(),
+                                box=(W - x - w, y, w, h), mesh=Mesh(v, l.mesh.triangles.copy(), uv))
         )
     params = []
     for p in rig.parameters:
@@ -116,7 +117,7 @@ def recolor(rig: Rig, seed: int, mode: str = "hue", strength: float = 1.0) -> Ri
             pattern = tint[c] * (0.6 + 0.4 * noise)
             new = np.clip(np.rint(255.0 * lum * pattern / max(float(tint[c].max()), 1e-6)), 0, 255).astype(np.uint8)
         tex = np.concatenate([new, l.texture[..., 3:4]], axis=-1)
-        layers.append(Layer(l.id, l.name, l.cls, tex, l.box, copy.deepcopy(l.mesh), l.opacity, l.part, l.blend))
+        layers.append(dataclasses.replace(l, texture=tex, mesh=copy.deepcopy(l.mesh)))
     meta = copy.deepcopy(rig.meta)
     meta["augment"] = list(meta.get("augment", [])) + [f"recolor:{mode}:{seed}"]
     return Rig(copy.deepcopy(rig.canvas), layers, copy.deepcopy(rig.parameters), copy.deepcopy(rig.tracks), meta)
@@ -172,6 +173,10 @@ def _closeness(meta: dict, a: str, b: str) -> tuple[int, str]:
 
 def _mergeable(rig: Rig, a: Layer, b: Layer, tracks_of: dict) -> bool:
     if a.blend != "normal" or b.blend != "normal":
+        return False
+    # a clipped layer, or one that clips others, keeps its own mesh and texture
+    clipping = {m for l in rig.layers for m in l.masks}
+    if a.masks or b.masks or a.id in clipping or b.id in clipping:
         return False
     return not any(t.opacity is not None or t.draw_order is not None for t in tracks_of[a.id] + tracks_of[b.id])
 

@@ -7,8 +7,11 @@ Each visible drawable becomes a layer with the drawable's id. Frames:
   source canvas scaled by ``scale`` (at most ``max_size`` px on the longer side), which
   leaves frame units unchanged;
 * the layer texture is the drawable's atlas region drawn into rig-canvas pixels at the
-  rest pose (clipping masks at rest baked into alpha), cropped to the rest mesh's box plus
-  a 2-px transparent margin; the layer UVs are the rest vertices in that box.
+  rest pose, cropped to the rest mesh's box plus a 2-px transparent margin; the layer UVs
+  are the rest vertices in that box;
+* clipping masks stay live: ``Layer.masks`` names the mask drawables' layers (a mask
+  drawable hidden at rest becomes a layer of opacity 0, since Cubism clips with it all
+  the same); only a mask drawable that cannot be a layer is baked into alpha at rest.
 
 Tracks: for every parameter of the vocabulary (the paper's 24 by default) that the model
 has (Cubism 2 ids mapped to Cubism 3 ids), keys at the model's own keyform values inside
@@ -217,6 +220,28 @@ def to_rig(
         return (p - centre) / S
 
     rest = source.state()
+    # Parameters of the vocabulary the model has, with the model's own ranges.
+    params: list[Parameter] = []
+    src_ids: list[str] = []
+    for sp in source.parameters:
+        cid = canonical_id(sp.id)
+        if vocabulary is not None and cid not in vocabulary:
+            continue
+        if cid in {p.id for p in params} or not (sp.max > sp.min):
+            continue
+        if not np.isfinite([sp.min, sp.default, sp.max]).all():
+            continue
+        params.append(Parameter(cid, sp.min, min(max(sp.default, sp.min), sp.max), sp.max, sp.name))
+        src_ids.append(sp.id)
+    if vocabulary is not None:
+        order = {pid: k for k, pid in enumerate(vocabulary)}
+        pairs = sorted(zip(params, src_ids), key=lambda t: order[t[0].id])
+        params, src_ids = [p for p, _ in pairs], [s for _, s in pairs]
+
+    keys_of = [_keys_of(par, source.parameter(sid).keys) for par, sid in zip(params, src_ids)]
+    states_of = [[rest if k == par.default else source.state({sid: k}) for k in keys]
+                 for par, sid, keys in zip(params, src_ids, keys_of)]
+
     kept: list[int] = []
     for d in source.drawables:
         why = None
@@ -236,6 +261,41 @@ def to_rig(
             rep.dropped.setdefault(why, []).append(d.id)
         else:
             kept.append(d.index)
+    # A drawable hidden at rest is still kept, as a layer of opacity 0, when a key of a
+    # parameter shows it (a closed eye drawn as its own mesh) or when it clips a kept one
+    # (Cubism draws a mask from its texture alpha, whatever its opacity).
+    kept_set = set(kept)
+    used_as_mask = {m for i in kept for m in source.drawables[i].masks}
+
+    def keepable(d) -> bool:
+        return (rest.vertices[d.index] is not None and d.triangles.size > 0 and d.uvs.shape[0] > 0
+                and not is_hit_area(d.id, source.hit_areas) and _mesh_problem(d, rest) is None
+                and 0 <= d.texture < len(source.textures))
+
+    def shown_by_a_key(i: int) -> bool:
+        return any(st.visible[i] and st.opacity[i] > HIDDEN_OPACITY and st.vertices[i] is not None
+                   for states in states_of for st in states)
+
+    hidden_kept = {d.index for d in source.drawables
+                   if d.id in set(rep.dropped.get("hidden at rest", [])) and keepable(d)
+                   and (d.index in used_as_mask or shown_by_a_key(d.index))}
+    # where a hidden layer's texture is drawn from: the state that shows it most (its rest
+    # mesh may be collapsed to a point, a closed eye's is), else rest for a mask only
+    shown_at: dict[int, State] = {}
+    for i in hidden_kept:
+        best = max((st for states in states_of for st in states if st.vertices[i] is not None
+                    and np.isfinite(st.vertices[i]).all()),
+                   key=lambda st: st.opacity[i] * bool(st.visible[i]), default=rest)
+        shown_at[i] = best if best.opacity[i] * bool(best.visible[i]) > HIDDEN_OPACITY else rest
+    if hidden_kept:
+        ids = {source.drawables[m].id for m in hidden_kept}
+        rep.dropped["hidden at rest"] = [i for i in rep.dropped["hidden at rest"] if i not in ids]
+        if not rep.dropped["hidden at rest"]:
+            del rep.dropped["hidden at rest"]
+        kept += sorted(hidden_kept)
+        kept_set |= hidden_kept
+        rep.notes.append(f"{len(hidden_kept)} drawables hidden at rest kept at opacity 0 "
+                         "(a parameter shows them or they clip others)")
     kept.sort(key=lambda i: (rest.order[i], i))
 
     atlases: dict[int, Atlas] = {}
@@ -250,6 +310,8 @@ def to_rig(
 
     layers: list[Layer] = []
     src_of_layer: list[int] = []
+    masks_of: list[list[int]] = []
+    n_baked = 0
     part_centre: dict[str, list[np.ndarray]] = {}
     for i in kept:
         part_centre.setdefault(source.drawables[i].part, []).append(rest.vertices[i].mean(axis=0))
@@ -264,14 +326,19 @@ def to_rig(
     used_ids: set[str] = set()
     for i in kept:
         d = source.drawables[i]
-        p = rig_px(rest.vertices[i])
+        # the texture is drawn at the mesh it shows: rest, or a hidden layer's showing state
+        p = rig_px(shown_at.get(i, rest).vertices[i])
         # corners as floats: a claimed extent of 1e30 px must not overflow an int
         box, cut = clip_box(np.floor(p.min(axis=0)) - MARGIN_PX, np.ceil(p.max(axis=0)) + MARGIN_PX, canvas)
         if box[2] <= 0 or box[3] <= 0:
             rep.dropped.setdefault("off canvas", []).append(d.id)
             continue
         prem = warp(atlas(d.texture), d.uvs, d.triangles, p, box)
-        if d.masks:
+        # masks the rig can hold clip live (Layer.masks, below); only a mask drawable that
+        # cannot be a layer (no mesh, a hit area) is baked into the texture at rest
+        baked = bool(d.masks) and not all(m in kept_set for m in d.masks)
+        if baked:
+            n_baked += 1
             cover = np.zeros(prem.shape[:2], np.float32)
             for m in d.masks:
                 md = source.drawables[m]
@@ -284,7 +351,7 @@ def to_rig(
         if any(cut):
             _clear_cut_edges(prem, cut)
         tex = unpremultiply(prem)
-        if tex[..., 3].max() == 0:
+        if tex[..., 3].max() == 0 and i not in hidden_kept:
             rep.dropped.setdefault("transparent texture", []).append(d.id)
             continue
         right = bool(rest.vertices[i].mean(axis=0)[0] > side_ref[d.part])
@@ -310,36 +377,30 @@ def to_rig(
                 texture=tex,
                 box=box,
                 mesh=Mesh(frame(rest.vertices[i]), d.triangles, uvs),
-                opacity=float(rest.opacity[i]),
+                opacity=0.0 if i in hidden_kept else float(rest.opacity[i]),
                 part=d.part,
                 blend=d.blend if d.blend in BLEND_MODES else "normal",
             )
         )
         src_of_layer.append(i)
-
-    # Parameters of the vocabulary the model has, with the model's own ranges.
-    params: list[Parameter] = []
-    src_ids: list[str] = []
-    for sp in source.parameters:
-        cid = canonical_id(sp.id)
-        if vocabulary is not None and cid not in vocabulary:
-            continue
-        if cid in {p.id for p in params} or not (sp.max > sp.min):
-            continue
-        if not np.isfinite([sp.min, sp.default, sp.max]).all():
-            continue
-        params.append(Parameter(cid, sp.min, min(max(sp.default, sp.min), sp.max), sp.max, sp.name))
-        src_ids.append(sp.id)
-    if vocabulary is not None:
-        order = {pid: k for k, pid in enumerate(vocabulary)}
-        pairs = sorted(zip(params, src_ids), key=lambda t: order[t[0].id])
-        params, src_ids = [p for p, _ in pairs], [s for _, s in pairs]
+        masks_of.append([] if baked else list(d.masks))
+    layer_of_src = {s: l.id for l, s in zip(layers, src_of_layer)}
+    lost = 0
+    for l, ms, si in zip(layers, masks_of, src_of_layer):
+        ids = [layer_of_src[m] for m in ms if m in layer_of_src and layer_of_src[m] != l.id]
+        lost += len(ids) < len(ms)
+        if ids:
+            l.masks = tuple(dict.fromkeys(ids))
+            l.mask_inverted = bool(source.drawables[si].inverted_mask)
+    if lost:
+        rep.notes.append(f"{lost} layers lost a clipping mask whose drawable is off the canvas or empty")
+    if n_baked:
+        rep.notes.append(f"{n_baked} layers have their clipping masks baked in at rest (a mask drawable "
+                         "that cannot be a layer)")
 
     tracks: list[Track] = []
     rest_index = list(range(len(layers)))
-    for par, sid in zip(params, src_ids):
-        keys = _keys_of(par, source.parameter(sid).keys)
-        states = [rest if k == par.default else source.state({sid: k}) for k in keys]
+    for par, keys, states in zip(params, keys_of, states_of):
         orders = [order_values(rest_index, st, src_of_layer) for st in states]
         for li, si in enumerate(src_of_layer):
             # a mesh the source leaves undefined (or not finite) at a key has no key there
@@ -347,6 +408,11 @@ def to_rig(
                   if st.vertices[si] is not None and np.isfinite(st.vertices[si]).all()]
             offs = np.stack([(states[kk].vertices[si] - rest.vertices[si]) / S for kk in ok])
             op = np.array([states[kk].opacity[si] for kk in ok])
+            if si in hidden_kept:
+                # a layer hidden at rest shows where the source shows its drawable (at
+                # rest it is 0, not the 5e-5 some models hold: that would fade it everywhere)
+                vis = np.array([bool(states[kk].visible[si]) for kk in ok])
+                op = np.where(vis & (op > HIDDEN_OPACITY), op, 0.0)
             dr = np.array([orders[kk].get(li, float(li)) for kk in ok])
             moves = float(np.abs(offs).max()) * S > MOVE_EPS_PX if offs.size else False
             fades = bool(np.abs(op - layers[li].opacity).max() > 1e-6)

@@ -46,8 +46,9 @@ def _psd(rig, out_dir: Path, *, name: str, overwrite: bool = False) -> Exported:
     """``out_dir/NAME.psd`` (other files in ``out_dir`` are left alone)."""
     from bunraku.export.psd import export_psd
 
-    path = export_psd(rig, Path(out_dir) / f"{name}.psd", force=overwrite)
-    return Exported(Path(out_dir), {path.name: path.stat().st_size}, path.name)
+    notes: list[str] = []
+    path = export_psd(rig, Path(out_dir) / f"{name}.psd", force=overwrite, notes=notes)
+    return Exported(Path(out_dir), {path.name: path.stat().st_size}, path.name, notes)
 
 
 #: format -> exporter ``(rig, out_dir, *, name, overwrite, **options) -> Exported``.

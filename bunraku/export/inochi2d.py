@@ -15,6 +15,18 @@ opacity track becomes the factor ``track / rest`` (``track`` itself, on a Part o
 opacity 1, when the rest opacity is 0): exact for one opacity parameter per layer; with
 several, Inochi2D multiplies where the runtime adds.
 
+Clipping masks (``Layer.masks``) become each Part's ``masks``: ``{"source": <mask
+layer's Part uuid>, "mode": "Mask"}`` (``"DodgeMask"`` when inverted). Inochi2D draws a
+mask into the stencil buffer wherever the source's texture alpha exceeds a threshold,
+never reading the source's opacity (nor, in the reference runtime, its ``enabled``
+flag: ``renderMask`` draws the source unconditionally); the reference runtime
+takes that threshold from the *source* Part, inox2d from the *masked* one, so every Part
+gets the same ``mask_threshold``, 0.5: a stencil is 0 or 1, and 0.5 is the cut closest to
+Cubism's soft cover pixel by pixel (the 50 % contour of an antialiased edge). A mask layer
+of rest opacity 0 stays an *enabled* Part of opacity 0: both runtimes draw it invisibly and
+still mask with it, which relies on nothing but the mask shader (``enabled: false`` would
+also hide it in Inochi2D, but readers differ in what else a disabled node skips).
+
 Two things the format's readers need that its name does not say (measured against
 Inochi2D 0.8.7 and inox2d, issue #25): textures are stored **premultiplied** (Inochi2D
 blends with ``GL_ONE, GL_ONE_MINUS_SRC_ALPHA``, as its own writer premultiplies; a
@@ -71,6 +83,13 @@ class InpError(ValueError):
     """An .inp that a strict Inochi2D reader would reject; the message says where."""
 
 
+#: The alpha above which a mask source's texel enters the stencil, on every Part (see the
+#: module docstring). Measured at rest on imported sample models against Cubism's soft
+#: cover (the clipped layers' alpha, L1): 0.18-6.7 % at 0.5; 0.54-19 % at 0, 0.20-7.1 % at 0.75.
+MASK_THRESHOLD = 0.5
+#: ``Layer.mask_inverted`` as Inochi2D's masking modes.
+MASK_MODE = {False: "Mask", True: "DodgeMask"}
+
 #: ``Layer.blend`` as Inochi2D's blend mode names (its LinearDodge adds, as Cubism's additive does).
 INOCHI_BLEND = {"normal": "Normal", "additive": "LinearDodge", "multiply": "Multiply"}
 
@@ -97,6 +116,10 @@ def puppet_json(rig: Rig, name: str) -> dict:
     s = rig.canvas.scale
     cx, cy = rig.canvas.width / 2.0, rig.canvas.height / 2.0
     n_layers = len(rig.layers)
+    # a Part of rest opacity 0 is written at 1 only where opacity bindings carry the track
+    # (they multiply); without them it stays at 0 (a hidden mask layer: still a mask)
+    faded = {t.layer for t in rig.tracks if t.opacity is not None}
+    mask_of = rig.mask_indices()
     parts = []
     for i, l in enumerate(rig.layers):
         x, y, w, h = l.box
@@ -114,8 +137,9 @@ def puppet_json(rig: Rig, name: str) -> dict:
                      "origin": [0.0, 0.0]},
             "textures": [i, NO_TEXTURE, NO_TEXTURE], "blend_mode": INOCHI_BLEND[l.blend],
             "tint": [1.0, 1.0, 1.0], "screenTint": [0.0, 0.0, 0.0], "emissionStrength": 1.0,
-            "opacity": float(l.opacity) if l.opacity > 0 else 1.0,
-            "mask_threshold": 0.5, "masks": [],
+            "opacity": float(l.opacity) if l.opacity > 0 or l.id not in faded else 1.0,
+            "mask_threshold": MASK_THRESHOLD,
+            "masks": [{"source": PART_UUID0 + m, "mode": MASK_MODE[l.mask_inverted]} for m in mask_of[i]],
         })
     index = {l.id: i for i, l in enumerate(rig.layers)}
     params = []
@@ -224,6 +248,11 @@ class Puppet:
     def param(self, name: str) -> dict:
         return next(p for p in self.doc["param"] if p["name"] == name)
 
+    def masks(self) -> list[list[tuple[int, str]]]:
+        """Per part, its masks as (index of the source in ``parts``, mode)."""
+        index = {p["uuid"]: i for i, p in enumerate(self.parts)}
+        return [[(index[m["source"]], m["mode"]) for m in p["masks"]] for p in self.parts]
+
     def vertices(self, values: dict[str, float] | None = None) -> list[np.ndarray]:
         """Every part's vertices (N, 2) in document pixels relative to the document
         centre, y down, evaluated the way Inochi2D does for 1-D additive parameters."""
@@ -310,10 +339,29 @@ def read_inp(data: bytes) -> Puppet:
                   f"part {node['name']!r}: triangle indices out of range")
             tex = node["textures"][0]
             _need(0 <= tex < count, f"part {node['name']!r}: texture {tex} of {count}")
+            t = node.get("mask_threshold")
+            _need(isinstance(t, (int, float)) and 0.0 <= t <= 1.0,
+                  f"part {node['name']!r}: mask_threshold {t!r} is not a number in [0, 1]")
+            _need(isinstance(node.get("masks"), list), f"part {node['name']!r}: masks is not a list")
         for c in node["children"]:
             walk(c)
 
     walk(doc["nodes"])
+    for node in nodes.values():
+        if node["type"] != "Part":
+            continue
+        seen = set()
+        for m in node["masks"]:
+            # inox2d panics drawing a mask whose source is not a drawable; Inochi2D drops it
+            _need(isinstance(m, dict) and set(m) == {"source", "mode"},
+                  f"part {node['name']!r}: a mask is not {{source, mode}}")
+            src = nodes.get(m["source"])
+            _need(src is not None and src["type"] == "Part",
+                  f"part {node['name']!r}: mask source {m['source']!r} is not a Part")
+            _need(m["source"] != node["uuid"], f"part {node['name']!r}: masks itself")
+            _need(m["source"] not in seen, f"part {node['name']!r}: mask source {m['source']} listed twice")
+            _need(m["mode"] in MASK_MODE.values(), f"part {node['name']!r}: mask mode {m['mode']!r}")
+            seen.add(m["source"])
     for p in doc["param"]:
         ax0, ax1 = p["axis_points"]
         _need(all(0.0 <= a <= 1.0 for a in ax0) and ax0 == sorted(ax0),

@@ -35,6 +35,8 @@ MAX_ID_BYTES = 63
 #: Art-mesh flag bit 2: double-sided (set on nearly every mesh of Live2D's samples). Bits
 #: 0-1 hold the blend mode, 0 normal, 1 additive, 2 multiply: ``BLEND_MODES``' order.
 FLAG_DOUBLE_SIDED = 1 << 2
+#: Art-mesh flag bit 3: the mesh is drawn outside its masks (``Layer.mask_inverted``).
+FLAG_INVERTED_MASK = 1 << 3
 
 #: The Core snaps a parameter value to a key closer than 10**-decimal_places (measured:
 #: with the Editor's usual 3, a value 0.0009 from a key is evaluated at the key, 1.3 px
@@ -306,13 +308,23 @@ def build_moc3(rig: Rig, texture_index: list[int], atlas_uvs: list[np.ndarray],
     s["art_mesh.parent_part_indices"] = ids.layer_part
     s["art_mesh.parent_deformer_indices"] = innermost
     s["art_mesh.texture_indices"] = [int(t) for t in texture_index]
-    s["art_mesh.drawable_flags"] = [FLAG_DOUBLE_SIDED | BLEND_MODES.index(l.blend) for l in rig.layers]
+    s["art_mesh.drawable_flags"] = [
+        FLAG_DOUBLE_SIDED | BLEND_MODES.index(l.blend) | (FLAG_INVERTED_MASK if l.mask_inverted else 0)
+        for l in rig.layers
+    ]
     s["art_mesh.position_index_counts"] = n_verts  # py-moc3 label swap: vertex counts
     s["art_mesh.uv_begin_indices"] = uv_begin
     s["art_mesh.position_index_begin_indices"] = idx_begin
     s["art_mesh.vertex_counts"] = n_idx  # py-moc3 label swap: triangle-index counts
-    s["art_mesh.mask_begin_indices"] = [0] * n_meshes
-    s["art_mesh.mask_counts"] = [0] * n_meshes
+    # art meshes are the rig's layers in order, so a mask is its layer's index
+    mask_begin, mask_count, mask_all = [], [], []
+    for ms in rig.mask_indices():
+        mask_begin.append(len(mask_all) if ms else 0)
+        mask_count.append(len(ms))
+        mask_all.extend(ms)
+    s["art_mesh.mask_begin_indices"] = mask_begin
+    s["art_mesh.mask_counts"] = mask_count
+    s["drawable_mask.art_mesh_indices"] = mask_all
     s["art_mesh_keyform.opacities"] = mk_opacity
     s["art_mesh_keyform.draw_orders"] = mk_draw
     s["art_mesh_keyform.keyform_position_begin_indices"] = mk_pos
@@ -369,6 +381,7 @@ def build_moc3(rig: Rig, texture_index: list[int], atlas_uvs: list[np.ndarray],
     counts[CountIdx.KEYS] = nkeys
     counts[CountIdx.UVS] = nuv
     counts[CountIdx.POSITION_INDICES] = nidx
+    counts[CountIdx.DRAWABLE_MASKS] = len(mask_all)
     counts[CountIdx.DRAW_ORDER_GROUPS] = 1
     counts[CountIdx.DRAW_ORDER_GROUP_OBJECTS] = n_meshes
     moc.counts = counts

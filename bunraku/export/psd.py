@@ -6,12 +6,25 @@ after the layer, placed at its box, with its rest opacity. Layers nest in groups
 by ``Layer.part`` ('/' separates levels); a run of consecutive layers shares a group, so
 document order stays draw order even where parts interleave. The result re-imports
 through ``bunraku.decompose.psd.load_psd``.
+
+Clipping masks (``Layer.masks``): a PSD clipping group clips a layer to the base beneath
+it, and the base's opacity and blend mode then apply to the whole group (Photoshop's rule,
+psd-tools composites the same). So a clipped layer gets Photoshop's clipping flag only
+where that is Cubism's clip: one mask, not inverted, and the mask layer is the layer
+directly beneath it in the same group (past layers clipped to the same base), itself
+unclipped, unmasked, normal and fully opaque. Any other clipped layer (several masks,
+inverted, its mask elsewhere in the stack, a mask layer translucent or at opacity 0, which
+would hide the group) has its mask baked into its alpha at rest: the union
+1 - Π(1 - αᵢ) of the mask layers' texture alpha at their boxes (where a layer's texture
+lies at rest), or its complement, texels outside it zeroed; ``psd_notes`` says which.
+``load_psd`` merges a clipping group into its base, so those layers re-import as one.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from PIL import Image
 from psd_tools import PSDImage
 from psd_tools.api.layers import Group, PixelLayer
@@ -79,11 +92,77 @@ def _named(layer, name: str, legacy_ok: bool):
     return layer
 
 
+def _group_path(part: str) -> list[str]:
+    return [n for n in part.split("/") if n]
+
+
+def clipping_flags(rig: Rig) -> list[bool]:
+    """Per layer, whether Photoshop's clipping flag holds its ``masks`` exactly at rest
+    (module docstring); a clipped layer without the flag is baked (``bake_masks``)."""
+    index = {l.id: i for i, l in enumerate(rig.layers)}
+    flags = [False] * len(rig.layers)
+    for i, l in enumerate(rig.layers):
+        if len(l.masks) != 1 or l.mask_inverted:
+            continue
+        path = _group_path(l.part)
+        j = i - 1  # walk down past the layers already clipped to the same base
+        while j >= 0 and flags[j] and rig.layers[j].masks == l.masks and _group_path(rig.layers[j].part) == path:
+            j -= 1
+        base = rig.layers[j] if j >= 0 else None
+        flags[i] = (j == index[l.masks[0]] and _group_path(base.part) == path and not base.masks
+                    and base.blend == "normal" and _psd_opacity(base.opacity) == 255)
+    return flags
+
+
+def _psd_opacity(opacity: float) -> int:
+    return int(round(255 * opacity))
+
+
+def _alpha_at(layer, box: tuple[int, int, int, int]) -> np.ndarray:
+    """``layer``'s texture alpha in [0, 1] over canvas rectangle ``box``, as it lies at rest
+    (its texture at its own box; 0 outside it)."""
+    x, y, w, h = box
+    mx, my, mw, mh = layer.box
+    out = np.zeros((h, w), np.float64)
+    x0, y0, x1, y1 = max(x, mx), max(y, my), min(x + w, mx + mw), min(y + h, my + mh)
+    if x1 > x0 and y1 > y0:
+        out[y0 - y : y1 - y, x0 - x : x1 - x] = layer.texture[y0 - my : y1 - my, x0 - mx : x1 - mx, 3] / 255.0
+    return out
+
+
+def bake_masks(rig: Rig, i: int) -> np.ndarray:
+    """Layer ``i``'s texture with its masks applied at rest: alpha times the union
+    1 - Π(1 - αᵢ) of its mask layers' alpha (its complement when inverted), every channel
+    of a texel left at alpha 0 zeroed. Straight alpha, like ``Layer.texture``."""
+    l = rig.layers[i]
+    outside = np.ones(l.texture.shape[:2], np.float64)
+    for m in l.masks:
+        outside *= 1.0 - _alpha_at(rig.layer(m), l.box)
+    keep = outside if l.mask_inverted else 1.0 - outside
+    out = l.texture.copy()
+    out[..., 3] = np.round(l.texture[..., 3] * keep).astype(np.uint8)
+    out[out[..., 3] == 0] = 0
+    return out
+
+
+def psd_notes(rig: Rig, flags: list[bool] | None = None) -> list[str]:
+    """The warnings a PSD export of ``rig`` has for its caller: one line naming the
+    layers whose clipping masks are baked into their pixels (empty when none are)."""
+    flags = clipping_flags(rig) if flags is None else flags
+    baked = [l.name or l.id for l, f in zip(rig.layers, flags) if l.masks and not f]
+    if not baked:
+        return []
+    shown = ", ".join(repr(n) for n in baked[:5]) + (f" and {len(baked) - 5} more" if len(baked) > 5 else "")
+    return [f"PSD: {len(baked)} clipped layers have their masks baked into their pixels at rest "
+            f"(PSD clipping holds one uninverted mask on the opaque normal layer just beneath): {shown}"]
+
+
 def build_psd(rig: Rig) -> PSDImage:
     """The document; UserError for a rig a PSD cannot hold (check_rig)."""
     psd = PSDImage.new("RGBA", check_rig(rig))
+    flags = clipping_flags(rig)
     open_groups: list[tuple[str, Group]] = []
-    for l in rig.layers:
+    for i, l in enumerate(rig.layers):
         names = [n for n in l.part.split("/") if n]
         keep = 0
         while keep < min(len(names), len(open_groups)) and open_groups[keep][0] == names[keep]:
@@ -97,15 +176,21 @@ def build_psd(rig: Rig) -> PSDImage:
         parent = open_groups[-1][1] if open_groups else psd
         name = l.name or l.id
         ok = _name_ok(f"layer {l.id!r}", name)
-        layer = _named(PixelLayer.frompil(Image.fromarray(l.texture), parent,
+        texture = bake_masks(rig, i) if l.masks and not flags[i] else l.texture
+        layer = _named(PixelLayer.frompil(Image.fromarray(texture), parent,
                                           name=name if ok else "?", top=y, left=x), name, ok)
-        layer.opacity = int(round(255 * l.opacity))
+        layer.opacity = _psd_opacity(l.opacity)
         layer.blend_mode = PSD_BLEND[l.blend]
+        layer.clipping = flags[i]
     return psd
 
 
-def export_psd(rig: Rig, path: str | Path, force: bool = False) -> Path:
-    """Write ``path`` atomically; refuse to replace an existing file unless ``force``."""
+def export_psd(rig: Rig, path: str | Path, force: bool = False, notes: list[str] | None = None) -> Path:
+    """Write ``path`` atomically; refuse to replace an existing file unless ``force``.
+    ``notes``, when given, gets ``psd_notes(rig)`` appended (warnings for the caller)."""
     path = check_output(path, force)
     psd = build_psd(rig)
-    return write_file(path, lambda tmp: psd.save(tmp), overwrite=force)
+    out = write_file(path, lambda tmp: psd.save(tmp), overwrite=force)
+    if notes is not None:
+        notes.extend(psd_notes(rig))
+    return out

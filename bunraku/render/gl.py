@@ -2,9 +2,14 @@
 
 Each layer is a textured triangle mesh; textures are premultiplied 8-bit with our own mip
 chain (``textures.mip_chain``, the same one the NumPy reference samples), minified
-trilinearly, drawn back to front with "over" (ONE, ONE_MINUS_SRC_ALPHA) into an 8-bit
-framebuffer at 2x the output size (as the WebGL viewer does), then box-filtered down on
-the GPU into a float target (paper App. "Rendering").
+trilinearly, drawn back to front with each layer's blend (normal is "over": ONE,
+ONE_MINUS_SRC_ALPHA) into an 8-bit framebuffer at 2x the output size (as the WebGL viewer
+does), then box-filtered down on the GPU into a float target (paper App. "Rendering").
+
+A clipped layer (``Layer.masks``) is drawn after its mask layers have been drawn "over"
+(at full opacity, whatever their own) into a mask target of the framebuffer's size, whose
+alpha is then their union; the layer's fragments are scaled by it (or by 1 - it when
+inverted), as Cubism's clipping does.
 """
 
 from __future__ import annotations
@@ -139,6 +144,12 @@ class Renderer:
             self._ss_tex = ctx.texture((self._fw, self._fh), 4, dtype="f1")
             self._ss_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._fbo = ctx.framebuffer(color_attachments=[self._ss_tex])
+            self._masks = rig.mask_indices()
+            self._mask_tex = self._mask_fbo = None
+            if any(self._masks):
+                self._mask_tex = ctx.texture((self._fw, self._fh), 4, dtype="f1")
+                self._mask_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                self._mask_fbo = ctx.framebuffer(color_attachments=[self._mask_tex])
             self._out = ctx.framebuffer(color_attachments=[ctx.renderbuffer((self.width, self.height), 4, dtype="f4")])
             self._out8 = ctx.framebuffer(color_attachments=[ctx.renderbuffer((self.width, self.height), 4, dtype="f1")])
             self._resolve_vao = ctx.vertex_array(_resolve_program(), [])
@@ -190,17 +201,28 @@ class Renderer:
             prog["u_canvas"].value = (float(self.rig.canvas.width), float(self.rig.canvas.height))
             prog["u_view"].value = (1.0, 0.0, 0.0)
             prog["u_tex"].value = 0
+            prog["u_mask"].value = 1
+            prog["u_mask_mode"].value = 0
             if p.vertices:
                 self._pos.write(np.concatenate(p.vertices).astype("f4").tobytes())
+            drawn_mask = None
             for i in p.order:
                 entry = self._layers[i]
                 if entry is None or p.opacity[i] <= 0.0:
                     continue
                 tex, first, n_idx = entry
-                ctx.blend_func = _BLEND_FUNCS[self.rig.layers[i].blend]
+                layer = self.rig.layers[i]
+                if self._masks[i]:
+                    if drawn_mask != self._masks[i]:
+                        self._draw_mask(self._masks[i])
+                        drawn_mask = self._masks[i]
+                    self._mask_tex.use(1)
+                    prog["u_mask_mode"].value = 2 if layer.mask_inverted else 1
+                ctx.blend_func = _BLEND_FUNCS[layer.blend]
                 tex.use(0)
                 prog["u_opacity"].value = float(p.opacity[i])
                 self._vao.render(moderngl.TRIANGLES, vertices=n_idx, first=first)
+                prog["u_mask_mode"].value = 0
             target = self._out8 if straight else self._out
             target.use()
             ctx.viewport = (0, 0, self.width, self.height)
@@ -217,6 +239,21 @@ class Renderer:
                 return np.frombuffer(raw, np.uint8).reshape(self.height, self.width, 4)[::-1].copy()
             raw = target.read(components=4, dtype="f4")
         return np.frombuffer(raw, np.float32).reshape(self.height, self.width, 4)[::-1].copy()
+
+    def _draw_mask(self, mask: tuple[int, ...]) -> None:
+        """Draw the union of the layers ``mask`` (indices) into the mask target's alpha,
+        then make the main framebuffer current again (blend left as "over")."""
+        ctx, prog = _context(), _program()
+        self._mask_fbo.use()
+        self._mask_fbo.clear(0.0, 0.0, 0.0, 0.0)
+        ctx.blend_func = _BLEND_FUNCS["normal"]
+        prog["u_opacity"].value = 1.0
+        for m in mask:
+            entry = self._layers[m]
+            if entry is not None:
+                entry[0].use(0)
+                self._vao.render(moderngl.TRIANGLES, vertices=entry[2], first=entry[1])
+        self._fbo.use()
 
     def render(self, values: dict[str, float] | None = None, background: tuple[int, int, int] | None = None) -> np.ndarray:
         """(H, W, 4) uint8 straight-alpha RGBA (opaque when ``background`` is given)."""
@@ -238,8 +275,10 @@ class Renderer:
                     entry[0].release()
             for obj in (self._vao, self._pos, self._uv, self._ibo):
                 obj.release()
-            for obj in (self._fbo, self._out, self._out8, self._ss_tex, self._resolve_vao):
-                obj.release()
+            for obj in (self._fbo, self._out, self._out8, self._ss_tex, self._resolve_vao,
+                        self._mask_fbo, self._mask_tex):
+                if obj is not None:
+                    obj.release()
         self._layers = []
 
 

@@ -55,60 +55,86 @@ def _trilinear(levels: list[np.ndarray], u: np.ndarray, v: np.ndarray, lod: floa
     return a * (1 - f) + _bilinear(levels[hi], u, v) * f
 
 
+def _raster(layer, px: np.ndarray, fw: int, fh: int) -> np.ndarray:
+    """One layer's premultiplied colour (fh, fw, 4) float64 at full opacity, its mesh at
+    ``px`` (framebuffer pixels)."""
+    m = layer.mesh
+    levels = mip_chain(premultiply(layer.texture))
+    th, tw = levels[0].shape[:2]
+    layer_rgba = np.zeros((fh, fw, 4), np.float64)
+    filled = np.zeros((fh, fw), bool)
+    for tri in m.triangles:
+        P = px[tri]
+        UV = m.uvs[tri].astype(np.float64)
+        x0, y0 = np.floor(P.min(axis=0)).astype(int)
+        x1, y1 = np.ceil(P.max(axis=0)).astype(int)
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, fw), min(y1, fh)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        d = (P[1, 0] - P[0, 0]) * (P[2, 1] - P[0, 1]) - (P[2, 0] - P[0, 0]) * (P[1, 1] - P[0, 1])
+        if abs(d) < 1e-12:
+            continue
+        gx, gy = np.meshgrid(np.arange(x0, x1) + 0.5, np.arange(y0, y1) + 0.5)
+        b1 = ((gx - P[0, 0]) * (P[2, 1] - P[0, 1]) - (P[2, 0] - P[0, 0]) * (gy - P[0, 1])) / d
+        b2 = ((P[1, 0] - P[0, 0]) * (gy - P[0, 1]) - (gx - P[0, 0]) * (P[1, 1] - P[0, 1])) / d
+        b0 = 1.0 - b1 - b2
+        inside = (b0 >= 0) & (b1 >= 0) & (b2 >= 0)
+        inside &= ~filled[y0:y1, x0:x1]
+        if not inside.any():
+            continue
+        u = b0[inside] * UV[0, 0] + b1[inside] * UV[1, 0] + b2[inside] * UV[2, 0]
+        v = b0[inside] * UV[0, 1] + b1[inside] * UV[1, 1] + b2[inside] * UV[2, 1]
+        # UV derivatives per framebuffer pixel are constant over an affine triangle
+        J = np.linalg.solve(
+            np.array([[P[1, 0] - P[0, 0], P[2, 0] - P[0, 0]], [P[1, 1] - P[0, 1], P[2, 1] - P[0, 1]]]).T,
+            np.array([UV[1] - UV[0], UV[2] - UV[0]]),
+        )  # rows: d(uv)/dx, d(uv)/dy
+        rho = max(np.hypot(J[0, 0] * tw, J[0, 1] * th), np.hypot(J[1, 0] * tw, J[1, 1] * th))
+        lod = float(np.log2(rho)) if rho > 0 else 0.0
+        colour = _trilinear(levels, u, v, lod)
+        ys, xs = np.nonzero(inside)
+        layer_rgba[ys + y0, xs + x0] = colour
+        filled[y0:y1, x0:x1] |= inside
+    return layer_rgba
+
+
 def render_reference_premultiplied(rig: Rig, values: dict[str, float] | None = None, size: int | None = None) -> np.ndarray:
-    """(H, W, 4) float64 premultiplied RGBA in [0, 1], same framing as ``gl.Renderer``."""
+    """(H, W, 4) float64 premultiplied RGBA in [0, 1], same framing as ``gl.Renderer``:
+    clipped layers are scaled by the union of their mask layers' alpha (drawn "over" at
+    full opacity and stored 8-bit, as the GL mask target is)."""
     W, H = output_size(rig, size)
     fw, fh = W * SUPERSAMPLE, H * SUPERSAMPLE
     p = pose(rig, values)
     out = np.zeros((fh, fw, 4), np.float64)
     # shared frame -> framebuffer pixels
     s = 0.5 * max(rig.canvas.width, rig.canvas.height)
-    sx, sy = fw / rig.canvas.width, fh / rig.canvas.height
+    scale = np.array([fw / rig.canvas.width, fh / rig.canvas.height])
+    centre = 0.5 * np.array([rig.canvas.width, rig.canvas.height])
+    masks = rig.mask_indices()
+    used = {m for ms in masks for m in ms}
+    rasters: dict[int, np.ndarray] = {}  # mask layers only: the others are drawn once
+
+    def raster(li: int) -> np.ndarray:
+        if li in rasters:
+            return rasters[li]
+        r = _raster(rig.layers[li], (p.vertices[li] * s + centre) * scale, fw, fh)
+        if li in used:
+            rasters[li] = r
+        return r
+
     for li in p.order:
         layer = rig.layers[li]
-        m = layer.mesh
-        if m.triangle_count == 0 or p.opacity[li] <= 0:
+        if layer.mesh.triangle_count == 0 or p.opacity[li] <= 0:
             continue
-        levels = mip_chain(premultiply(layer.texture))
-        th, tw = levels[0].shape[:2]
-        px = p.vertices[li] * s + 0.5 * np.array([rig.canvas.width, rig.canvas.height])
-        px = px * np.array([sx, sy])
-        layer_rgba = np.zeros((fh, fw, 4), np.float64)
-        filled = np.zeros((fh, fw), bool)
-        for tri in m.triangles:
-            P = px[tri]
-            UV = m.uvs[tri].astype(np.float64)
-            x0, y0 = np.floor(P.min(axis=0)).astype(int)
-            x1, y1 = np.ceil(P.max(axis=0)).astype(int)
-            x0, y0 = max(x0, 0), max(y0, 0)
-            x1, y1 = min(x1, fw), min(y1, fh)
-            if x1 <= x0 or y1 <= y0:
-                continue
-            d = (P[1, 0] - P[0, 0]) * (P[2, 1] - P[0, 1]) - (P[2, 0] - P[0, 0]) * (P[1, 1] - P[0, 1])
-            if abs(d) < 1e-12:
-                continue
-            gx, gy = np.meshgrid(np.arange(x0, x1) + 0.5, np.arange(y0, y1) + 0.5)
-            b1 = ((gx - P[0, 0]) * (P[2, 1] - P[0, 1]) - (P[2, 0] - P[0, 0]) * (gy - P[0, 1])) / d
-            b2 = ((P[1, 0] - P[0, 0]) * (gy - P[0, 1]) - (gx - P[0, 0]) * (P[1, 1] - P[0, 1])) / d
-            b0 = 1.0 - b1 - b2
-            inside = (b0 >= 0) & (b1 >= 0) & (b2 >= 0)
-            inside &= ~filled[y0:y1, x0:x1]
-            if not inside.any():
-                continue
-            u = b0[inside] * UV[0, 0] + b1[inside] * UV[1, 0] + b2[inside] * UV[2, 0]
-            v = b0[inside] * UV[0, 1] + b1[inside] * UV[1, 1] + b2[inside] * UV[2, 1]
-            # UV derivatives per framebuffer pixel are constant over an affine triangle
-            J = np.linalg.solve(
-                np.array([[P[1, 0] - P[0, 0], P[2, 0] - P[0, 0]], [P[1, 1] - P[0, 1], P[2, 1] - P[0, 1]]]).T,
-                np.array([UV[1] - UV[0], UV[2] - UV[0]]),
-            )  # rows: d(uv)/dx, d(uv)/dy
-            rho = max(np.hypot(J[0, 0] * tw, J[0, 1] * th), np.hypot(J[1, 0] * tw, J[1, 1] * th))
-            lod = float(np.log2(rho)) if rho > 0 else 0.0
-            colour = _trilinear(levels, u, v, lod)
-            ys, xs = np.nonzero(inside)
-            layer_rgba[ys + y0, xs + x0] = colour
-            filled[y0:y1, x0:x1] |= inside
-        layer_rgba *= p.opacity[li]
+        layer_rgba = raster(li) * p.opacity[li]
+        if masks[li]:
+            cover = np.zeros((fh, fw), np.float64)
+            for m in masks[li]:
+                a = raster(m)[..., 3]
+                # each "over" lands in an 8-bit target, as in GL
+                cover = np.rint((a + cover * (1.0 - a)) * 255.0) / 255.0
+            layer_rgba = layer_rgba * (1.0 - cover if layer.mask_inverted else cover)[..., None]
         composite(out, layer_rgba, layer.blend)
     return downsample2(out)
 

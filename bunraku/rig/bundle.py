@@ -42,8 +42,10 @@ from bunraku.rig.model import (
 
 #: The format written. Version 2 added each layer's ``blend``; a version 1 bundle is read
 #: with its blend modes taken from ``meta.blend_modes`` (where the importer kept them).
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+#: Version 3 added each layer's ``masks`` and ``mask_inverted`` (clipping); an older
+#: bundle has none (its importer baked them into the textures at rest).
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 RIG_JSON = "rig.json"
 BUFFER_NAME = "rig.bin"
 _DTYPES = {"float32": np.dtype("<f4"), "uint32": np.dtype("<u4")}
@@ -87,8 +89,8 @@ def _migrate_blends(meta: dict) -> tuple[dict, dict[str, str]]:
 
 @lru_cache(maxsize=1)
 def schema() -> dict:
-    """The JSON Schema of rig.json (format version 2; a version 1 document is one with no
-    layer ``blend``)."""
+    """The JSON Schema of rig.json (format version 3; a version 2 document is one with no
+    layer ``masks`` / ``mask_inverted``, a version 1 document one with no ``blend`` either)."""
     return json.loads(resources.files("bunraku.rig").joinpath("schema.json").read_text())
 
 
@@ -142,6 +144,8 @@ def rig_to_files(rig: Rig, texture_paths: list[str] | None = None) -> dict[str, 
                 "part": l.part,
                 "opacity": float(l.opacity),
                 "blend": l.blend,
+                "masks": list(l.masks),
+                "mask_inverted": l.mask_inverted,
                 "box": list(l.box),
                 "texture": tex,
                 "mesh": {
@@ -496,6 +500,8 @@ def load(path: Path | str) -> Rig:
         meta, old = _migrate_blends(meta)
         for d in doc["layers"]:
             d["blend"] = old.get(d["id"], "normal")
+    if version < 3 and any("masks" in d or "mask_inverted" in d for d in doc["layers"]):
+        raise BundleError(src, f"layers: a version {version} bundle has no layer masks (that is version 3)")
     layers = []
     for i, d in enumerate(doc["layers"]):
         verts, tris, uvs = arrays[3 * i : 3 * i + 3]
@@ -514,6 +520,8 @@ def load(path: Path | str) -> Rig:
                 opacity=float(d.get("opacity", 1.0)),
                 part=d.get("part", ""),
                 blend=d.get("blend", "normal"),
+                masks=tuple(d.get("masks", ())),
+                mask_inverted=d.get("mask_inverted", False),
             )
         )
     tracks = []

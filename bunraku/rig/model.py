@@ -12,7 +12,7 @@ the texture's first texel, (1, 1) the bottom-right corner of its last.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from numbers import Integral
 
 import numpy as np
@@ -105,6 +105,11 @@ class Layer:
     blend: how the layer composites onto what is below it (``BLEND_MODES``, the Cubism
         equations on premultiplied colour): ``normal`` (over), ``additive`` (rgb += src,
         alpha kept), ``multiply`` (rgb = src·dst + dst·(1 - src alpha), alpha kept).
+    masks: ids of the layers that clip this one (Cubism drawable masks, PSD clipping): the
+        layer is drawn only inside the union of their posed coverage, 1 - Π(1 - αᵢ) with
+        αᵢ each mask layer's texture alpha at its posed mesh (its opacity and visibility
+        do not count, as in Cubism); empty: unclipped.
+    mask_inverted: draw only *outside* that union instead (Cubism's inverted mask).
     """
 
     id: str
@@ -116,10 +121,14 @@ class Layer:
     opacity: float = 1.0
     part: str = ""
     blend: str = "normal"
+    masks: tuple[str, ...] = ()
+    mask_inverted: bool = False
 
     def __post_init__(self) -> None:
         self.texture = np.ascontiguousarray(self.texture, np.uint8)
         self.box = tuple(int(b) for b in self.box)  # type: ignore[assignment]
+        self.masks = tuple(str(m) for m in self.masks)
+        self.mask_inverted = bool(self.mask_inverted)
 
 
 @dataclass
@@ -196,6 +205,11 @@ class Rig:
     def rest_values(self) -> dict[str, float]:
         return {p.id: float(p.default) for p in self.parameters}
 
+    def mask_indices(self) -> list[tuple[int, ...]]:
+        """Per layer, the indices (into ``layers``) of its mask layers (``Layer.masks``)."""
+        index = {l.id: i for i, l in enumerate(self.layers)}
+        return [tuple(index[m] for m in l.masks) for l in self.layers]
+
     def vertex_starts(self) -> np.ndarray:
         """(L+1,) int64: layer i's vertices are ``[starts[i], starts[i+1])`` of all
         layers' vertices concatenated back to front."""
@@ -204,6 +218,19 @@ class Rig:
 
 class RigError(ValueError):
     """A Rig that breaks an invariant; the message names the field."""
+
+
+def prune_masks(layers: list[Layer]) -> list[Layer]:
+    """``layers`` with every mask id that names none of them removed (and the inverted
+    flag of a layer left with no mask): what keeps a subset of a rig's layers valid."""
+    ids = {l.id for l in layers}
+    out = []
+    for l in layers:
+        kept = tuple(m for m in l.masks if m in ids)
+        if kept != l.masks:
+            l = replace(l, masks=kept, mask_inverted=l.mask_inverted and bool(kept))
+        out.append(l)
+    return out
 
 
 def _quote(value: object) -> str:
@@ -292,6 +319,18 @@ def validate(rig: Rig) -> None:
             raise RigError(f"{where}.opacity: {l.opacity} is outside [0, 1]")
         if l.blend not in BLEND_MODES:
             raise RigError(f"{where}.blend: {l.blend!r} is not one of {', '.join(BLEND_MODES)}")
+    ids = {l.id for l in rig.layers}
+    for i, l in enumerate(rig.layers):
+        where = f"layers[{i}] ({_quote(l.id)})"
+        for m in l.masks:
+            if m not in ids:
+                raise RigError(f"{where}.masks: no layer {_quote(m)}")
+            if m == l.id:
+                raise RigError(f"{where}.masks: a layer cannot clip itself")
+        if len(set(l.masks)) != len(l.masks):
+            raise RigError(f"{where}.masks: a mask layer is listed twice")
+        if l.mask_inverted and not l.masks:
+            raise RigError(f"{where}.mask_inverted: set without masks")
     check_totals(sum(l.mesh.vertex_count for l in rig.layers), sum(l.mesh.triangle_count for l in rig.layers))
     pids = set()
     for i, p in enumerate(rig.parameters):

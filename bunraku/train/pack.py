@@ -79,13 +79,13 @@ def generated_mesh_rig(rig, budget: int = 110, seed: int = 0):
     import dataclasses
 
     from bunraku.mesh import layer_mesh, transfer_displacements
-    from bunraku.rig.model import Layer, Track
+    from bunraku.rig.model import Track, prune_masks
 
     layers, new_mesh = [], {}
     for i, l in enumerate(rig.layers):
         m = layer_mesh(l.texture, l.box, rig.canvas, budget=budget, seed=seed + i)
         if m.vertex_count:
-            layers.append(Layer(l.id, l.name, l.cls, l.texture, l.box, m, l.opacity, l.part, l.blend))
+            layers.append(dataclasses.replace(l, mesh=m))
             new_mesh[l.id] = (l.mesh, m)
     tracks = []
     for t in rig.tracks:
@@ -94,7 +94,7 @@ def generated_mesh_rig(rig, budget: int = 110, seed: int = 0):
         src, dst = new_mesh[t.layer]
         off = transfer_displacements(src.vertices, src.triangles, t.offsets, dst.vertices)
         tracks.append(Track(t.layer, t.parameter, t.keys, off.astype(np.float32), t.opacity, t.draw_order))
-    return dataclasses.replace(rig, layers=layers, tracks=tracks)
+    return dataclasses.replace(rig, layers=prune_masks(layers), tracks=tracks)
 
 
 def mirrored(rig):

@@ -30,7 +30,7 @@ from bunraku.corpus.characters import character_group, licence_category
 from bunraku.decompose.crop import crop_to_alpha
 from bunraku.decompose.learned.inputs import BACKGROUND, N_LABELS
 from bunraku.decompose.stack import LayerStack, StackLayer
-from bunraku.rig.model import Rig
+from bunraku.rig.model import Rig, prune_masks
 from bunraku.rig.taxonomy import SUBCLASS_IDS
 
 # Held out by character group (chosen before any training: a spread of full-body,
@@ -131,11 +131,19 @@ class PairRenderer:
 
 
 def _subrig(rig: Rig, keep: list[int]) -> Rig:
+    """The layers ``keep`` alone, in that order, still clipped by their masks: a mask
+    layer outside ``keep`` comes along at opacity 0 (it clips, it does not draw)."""
     ids = {rig.layers[i].id for i in keep}
+    clip_only = [j for j, l in enumerate(rig.layers)
+                 if l.id not in ids and any(l.id in rig.layers[i].masks for i in keep)]
     # Absolute draw-order tracks refer to the full rig's indices: dropped in a subset
     # rendered alone, whose drawables then draw in the order of ``keep``.
     tracks = [dataclasses.replace(t, draw_order=None) for t in rig.tracks if t.layer in ids]
-    return dataclasses.replace(rig, layers=[rig.layers[i] for i in keep], tracks=tracks)
+    tracks += [dataclasses.replace(t, draw_order=None, opacity=None) for t in rig.tracks
+               if t.layer in {rig.layers[j].id for j in clip_only}
+               and (t.offsets.any() or t.opacity is None)]
+    layers = [rig.layers[i] for i in keep] + [dataclasses.replace(rig.layers[j], opacity=0.0) for j in clip_only]
+    return dataclasses.replace(rig, layers=prune_masks(layers), tracks=tracks)
 
 
 def gt_stack(rig: Rig, values: dict[str, float], size: int) -> LayerStack:

@@ -2,9 +2,10 @@
 // plus one PNG per layer. The checks mirror bunraku/rig/bundle.py's load() so a broken
 // bundle fails here with one sentence naming the file and the field, as it does in Python.
 
-export const FORMAT_VERSION = 2;
+export const FORMAT_VERSION = 3;
 // Version 1 bundles have no layer blend: their importer kept it in meta.blend_modes.
-export const READABLE_VERSIONS = [1, 2];
+// Versions 1 and 2 have no layer masks (their importer baked clipping into the textures).
+export const READABLE_VERSIONS = [1, 2, 3];
 export const BLEND_MODES = ["normal", "additive", "multiply"];
 
 export class BundleError extends Error {
@@ -77,8 +78,9 @@ function finiteList(list, what, n) {
 
 // Parses rig.json's document and the buffer into the plain rig the viewer uses:
 // {canvas: {width, height}, parameters: [{id, name, min, default, max}],
-//  layers: [{id, name, cls, part, opacity, blend, box, texture, vertices: Float32Array (2N, frame
-//  units), triangles: Uint32Array (3M), uvs: Float32Array (2N)}],
+//  layers: [{id, name, cls, part, opacity, blend, masks: string[] (ids of the layers that clip
+//  it), mask_inverted, box, texture, vertices: Float32Array (2N, frame units), triangles:
+//  Uint32Array (3M), uvs: Float32Array (2N)}],
 //  tracks: [{layer, parameter, keys: number[], offsets: Float32Array (K*N*2, frame units),
 //  opacity: number[]|null, draw_order: number[]|null}], meta}.
 export function parseRig(doc, buffer, bufferName = "rig.bin") {
@@ -119,6 +121,13 @@ export function parseRig(doc, buffer, bufferName = "rig.bin") {
 
   const oldBlends = asset.version === 1 && doc.meta && typeof doc.meta === "object" && doc.meta.blend_modes
     && typeof doc.meta.blend_modes === "object" ? doc.meta.blend_modes : {};
+  if (asset.version < 3) {
+    check(
+      !doc.layers.some((d) => d && typeof d === "object" && ("masks" in d || "mask_inverted" in d)),
+      src,
+      `layers: a version ${asset.version} bundle has no layer masks (that is version 3)`,
+    );
+  }
   const lids = new Map();
   const layers = doc.layers.map((d, i) => {
     const what = `layers[${i}]`;
@@ -143,11 +152,25 @@ export function parseRig(doc, buffer, bufferName = "rig.bin") {
       blend = BLEND_MODES.includes(oldBlends[d.id]) ? oldBlends[d.id] : "normal";
     }
     check(BLEND_MODES.includes(blend), src, `${what}.blend: ${JSON.stringify(blend)} is not one of ${BLEND_MODES.join(", ")}`);
+    const masks = d.masks === undefined ? [] : d.masks;
+    check(Array.isArray(masks) && masks.every((m) => typeof m === "string"), src, `${what}.masks: expected a list of layer ids`);
+    const inverted = d.mask_inverted === undefined ? false : d.mask_inverted;
+    check(typeof inverted === "boolean", src, `${what}.mask_inverted: ${JSON.stringify(inverted)} is not true or false`);
     lids.set(d.id, nv);
     return {
       id: d.id, name: d.name || d.id, cls: d.class || "", part: d.part || "", opacity, blend,
-      box: d.box, texture: d.texture, vertices, triangles, uvs,
+      masks, mask_inverted: inverted, box: d.box, texture: d.texture, vertices, triangles, uvs,
     };
+  });
+  // the checks of bunraku.rig.model.validate, once every id is known
+  layers.forEach((l, i) => {
+    const where = `layers[${i}] (${JSON.stringify(l.id)})`;
+    for (const m of l.masks) {
+      check(lids.has(m), src, `${where}.masks: no layer ${JSON.stringify(m)}`);
+      check(m !== l.id, src, `${where}.masks: a layer cannot clip itself`);
+    }
+    check(new Set(l.masks).size === l.masks.length, src, `${where}.masks: a mask layer is listed twice`);
+    check(!l.mask_inverted || l.masks.length > 0, src, `${where}.mask_inverted: set without masks`);
   });
 
   const seen = new Set();

@@ -188,6 +188,58 @@ class Renderer {
       return tex;
     });
     this.maxSide = Math.min(MAX_BACKING, gl.getParameter(gl.MAX_RENDERBUFFER_SIZE), ...gl.getParameter(gl.MAX_VIEWPORT_DIMS));
+    // Clipping (Layer.masks): per layer, the indices of its mask layers and a key for them.
+    const index = new Map(rig.layers.map((l, i) => [l.id, i]));
+    this.masks = rig.layers.map((l) => l.masks.map((m) => index.get(m)));
+    this.maskKeys = this.masks.map((m) => m.join(","));
+    this.mask = null; // {tex, fb, w, h}: allocated at the size of the target drawn into
+  }
+
+  // The mask target, w x h like the framebuffer the layers go into (layer.frag reads it at
+  // gl_FragCoord), allocated on first use and again when that size changes.
+  maskTarget(w, h) {
+    const gl = this.gl;
+    if (this.mask && this.mask.w === w && this.mask.h === h) return this.mask;
+    if (this.mask) {
+      gl.deleteFramebuffer(this.mask.fb);
+      gl.deleteTexture(this.mask.tex);
+    }
+    const tex = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D, tex);
+    gl.texStorage2D(gl.TEXTURE_2D, 1, gl.RGBA8, w, h);
+    for (const [k, v] of [[gl.TEXTURE_MIN_FILTER, gl.NEAREST], [gl.TEXTURE_MAG_FILTER, gl.NEAREST],
+      [gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE], [gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE]]) gl.texParameteri(gl.TEXTURE_2D, k, v);
+    const fb = gl.createFramebuffer();
+    gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, tex, 0);
+    this.mask = { tex, fb, w, h };
+    return this.mask;
+  }
+
+  // Draws the union of layers ``mask`` (indices) "over", at full opacity whatever their own
+  // opacity or visibility, into the mask target; then rebinds ``target`` (the framebuffer
+  // being drawn into) as bunraku.render's _draw_mask does.
+  drawMask(mask, w, h, target) {
+    const gl = this.gl;
+    const lp = this.layerProg;
+    const m = this.maskTarget(w, h);
+    // the mask texture must not be bound while it is the render target (a feedback loop)
+    gl.activeTexture(gl.TEXTURE1);
+    gl.bindTexture(gl.TEXTURE_2D, null);
+    gl.activeTexture(gl.TEXTURE0);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, m.fb);
+    gl.clearColor(0, 0, 0, 0);
+    gl.clear(gl.COLOR_BUFFER_BIT);
+    gl.blendFunc(gl.ONE, gl.ONE_MINUS_SRC_ALPHA);
+    gl.uniform1f(lp.u.u_opacity, 1.0);
+    gl.uniform1i(lp.u.u_mask_mode, 0);
+    for (const j of mask) {
+      const [first, count] = this.triRange[j];
+      if (count === 0) continue;
+      gl.bindTexture(gl.TEXTURE_2D, this.textures[j]);
+      gl.drawElements(gl.TRIANGLES, count, gl.UNSIGNED_INT, 4 * first);
+    }
+    gl.bindFramebuffer(gl.FRAMEBUFFER, target);
   }
 
   // Draws ``pose`` into the bound framebuffer of size w x h. ``opts``: visible (bool per
@@ -211,11 +263,27 @@ class Renderer {
     gl.uniform2f(lp.u.u_canvas, cw, ch);
     gl.uniform3f(lp.u.u_view, 1, 0, 0);
     gl.uniform1i(lp.u.u_tex, 0);
+    gl.uniform1i(lp.u.u_mask, 1);
+    gl.uniform1i(lp.u.u_mask_mode, 0);
     gl.activeTexture(gl.TEXTURE0);
     gl.bindVertexArray(this.triVao);
+    const target = gl.getParameter(gl.DRAW_FRAMEBUFFER_BINDING);
+    let drawnMask = null; // the key of the masks now in the mask target
     for (const i of pose.order) {
       const [first, count] = this.triRange[i];
       if (!opts.visible[i] || pose.opacity[i] <= 0 || count === 0) continue;
+      if (this.masks[i].length) {
+        if (drawnMask !== this.maskKeys[i]) {
+          this.drawMask(this.masks[i], w, h, target);
+          drawnMask = this.maskKeys[i];
+        }
+        gl.activeTexture(gl.TEXTURE1);
+        gl.bindTexture(gl.TEXTURE_2D, this.mask.tex);
+        gl.activeTexture(gl.TEXTURE0);
+        gl.uniform1i(lp.u.u_mask_mode, this.rig.layers[i].mask_inverted ? 2 : 1);
+      } else {
+        gl.uniform1i(lp.u.u_mask_mode, 0);
+      }
       gl.uniform1f(lp.u.u_opacity, pose.opacity[i]);
       // the Cubism blend equations on premultiplied colour, as bunraku.render draws them
       const mode = this.rig.layers[i].blend;
@@ -225,6 +293,10 @@ class Renderer {
       gl.bindTexture(gl.TEXTURE_2D, this.textures[i]);
       gl.drawElements(gl.TRIANGLES, count, gl.UNSIGNED_INT, 4 * first);
     }
+    gl.uniform1i(lp.u.u_mask_mode, 0);
+    gl.activeTexture(gl.TEXTURE1);
+    gl.bindTexture(gl.TEXTURE_2D, null);
+    gl.activeTexture(gl.TEXTURE0);
     gl.blendFunc(gl.ONE, gl.ONE_MINUS_SRC_ALPHA);
     const fp = this.flatProg;
     if (opts.mesh || opts.arrows) {
@@ -427,6 +499,15 @@ class Viewer {
       cls.textContent = how && typeof how.source === "string"
         ? `${l.cls} · ${how.source} ${Number(how.confidence).toFixed(2)}` : l.cls;
       cls.title = how ? `label from ${how.source}; the pixels say ${how.pixels || "-"}` : "";
+      if (l.masks.length) {
+        // clipping (Layer.masks): drawn only inside (or outside) those layers' coverage
+        const names = l.masks.map((m) => (this.rig.layers.find((x) => x.id === m) || { name: m }).name);
+        const clip = document.createElement("span");
+        clip.className = "clip";
+        clip.textContent = ` · ${l.mask_inverted ? "outside" : "clipped by"} ${l.masks.length}`;
+        clip.title = `${l.mask_inverted ? "drawn outside" : "drawn inside"} ${names.join(", ")}`;
+        cls.append(clip);
+      }
       label.append(cb, name, cls);
       li.append(label);
       list.append(li);

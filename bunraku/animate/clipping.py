@@ -1,0 +1,77 @@
+"""Clipping masks for a made rig, from its layers' classes: the iris (and the highlights
+the taxonomy files with it) of each eye is drawn only inside that eye's whites.
+
+This is what an artist's rig does so that a blink hides the iris under the lid and a gaze
+never takes it past the eye's outline. A layered input (a PSD, PNG folder or Stage 1
+stack) brings no masks of its own, so they are made here:
+
+- ``eyes/iris_{s}`` layers are clipped to the union of the ``eyes/white_{s}`` layers of
+  the same side ``s``;
+- only where the clip costs nothing at rest: the iris alpha that lies outside the whites
+  at rest (canvas pixels, each texture at its ``box``) must be at most ``MAX_LOST`` of
+  its total, so art drawn past the white (an iris over the lash line, a white that
+  misses the iris) is left unclipped and the rest pose is unchanged;
+- layers that already have masks, and rigs whose input brought masks, are left as they
+  are.
+
+The mouth's interior has one class (``mouth/inner``) and the taxonomy has no teeth or
+tongue, so there is nothing yet to clip to it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from bunraku.rig.model import Layer, Rig
+
+__all__ = ["MAX_LOST", "lost_fraction", "with_eye_masks"]
+
+#: At most this fraction of an iris layer's rest alpha may fall outside its eye's whites.
+MAX_LOST = 0.03
+
+
+def _alpha_on(layer: Layer, box: tuple[int, int, int, int]) -> np.ndarray:
+    """``layer``'s rest alpha in [0, 1] (float32) on the canvas-pixel window ``box``."""
+    x, y, w, h = box
+    out = np.zeros((h, w), np.float32)
+    lx, ly, lw, lh = layer.box
+    x0, y0, x1, y1 = max(x, lx), max(y, ly), min(x + w, lx + lw), min(y + h, ly + lh)
+    if x1 > x0 and y1 > y0:
+        out[y0 - y:y1 - y, x0 - x:x1 - x] = layer.texture[y0 - ly:y1 - ly, x0 - lx:x1 - lx, 3] / 255.0
+    return out
+
+
+def lost_fraction(iris: Layer, whites: list[Layer]) -> float:
+    """The fraction of ``iris``'s rest alpha outside the union of ``whites``' rest alpha."""
+    cover = np.zeros(iris.texture.shape[:2], np.float32)
+    for w in whites:
+        a = _alpha_on(w, iris.box)
+        cover = cover + a - cover * a
+    alpha = iris.texture[..., 3] / 255.0
+    total = float(alpha.sum())
+    return float((alpha * (1.0 - cover)).sum() / total) if total > 0 else 0.0
+
+
+def with_eye_masks(rig: Rig) -> tuple[Rig, list[str]]:
+    """``rig`` with each eye's iris layers clipped to that eye's whites (see the module
+    docstring), and one note per iris layer left unclipped because the clip would cut
+    its rest art. A rig that has any mask already is returned as it is."""
+    if any(l.masks for l in rig.layers):
+        return rig, []
+    layers = list(rig.layers)
+    notes = []
+    for side in ("l", "r"):
+        whites = [l for l in layers if l.cls == f"eyes/white_{side}"]
+        if not whites:
+            continue
+        for i, l in enumerate(layers):
+            if l.cls != f"eyes/iris_{side}":
+                continue
+            lost = lost_fraction(l, whites)
+            if lost > MAX_LOST:
+                notes.append(f"layer {l.name!r}: {lost:.0%} of it lies outside the eye white, left unclipped")
+                continue
+            layers[i] = dataclasses.replace(l, masks=tuple(w.id for w in whites))
+    return dataclasses.replace(rig, layers=layers), notes
