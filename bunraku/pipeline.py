@@ -25,7 +25,7 @@ from bunraku.rig.model import Canvas, Layer, Rig, prune_masks, validate
 MESH_BUDGET = 110
 #: Parameters swept one after another in the preview loop (those of the rig that exist).
 PREVIEW_PARAMS = ("ParamAngleX", "ParamAngleY", "ParamAngleZ", "ParamBodyAngleZ",
-                  "ParamEyeLOpen", "ParamMouthOpenY")
+                  "ParamEyeLOpen", "ParamEyeBallX", "ParamMouthOpenY")
 #: How the eyes shut (``animate(blink=...)``) and the default: chosen by the pixel score
 #: of the blink on characters never trained on (docs/stage2.md, Blink).
 BLINKS = ("geometric", "model")
@@ -56,13 +56,16 @@ def rig_from_stack(stack, seed: int = 0) -> tuple[Rig, set[str], list[str]]:
 
     canvas = Canvas(stack.width, stack.height)
     layers, static, notes = [], set(), list(stack.notes)
+    lid_of: dict[int, str] = {}
     for i, sl in enumerate(stack.layers):
         mesh = layer_mesh(sl.texture, sl.box, canvas, budget=MESH_BUDGET, seed=seed + i)
         if mesh.vertex_count == 0:
             notes.append(f"layer {sl.name!r}: no visible content, left out")
             continue
-        lid = f"L{len(layers):03d}"
-        layers.append(Layer(lid, sl.name, sl.cls, sl.texture, sl.box, mesh, part=sl.part, blend=sl.blend))
+        lid = lid_of[i] = f"L{len(layers):03d}"
+        masks = tuple(lid_of[j] for j in sl.masks if j in lid_of)
+        layers.append(Layer(lid, sl.name, sl.cls, sl.texture, sl.box, mesh, part=sl.part, blend=sl.blend,
+                            masks=masks))
         if sl.static:
             static.add(lid)
     if not layers:
@@ -120,8 +123,9 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
     (default: the shipped checkpoint). ``blink``: ``geometric`` shuts each eye from its
     own white, iris and lash layers (``bunraku.animate.closure``), ``model`` leaves the
     blink to the checkpoint. ``sway``: hair layers get ParamHairFront/Side/Back tracks for
-    a runtime's physics (``bunraku.animate.sway``). ``timings`` (if given) receives seconds
-    per phase."""
+    a runtime's physics (``bunraku.animate.sway``). Gaze, brows, breath and body lean are
+    built from the layers' classes (``bunraku.animate.structural``) where the rig has no
+    tracks for them. ``timings`` (if given) receives seconds per phase."""
     if blink not in BLINKS:
         raise UserError(f"--blink {blink}: one of {', '.join(BLINKS)}")
     from bunraku.animate.checkpoint import load as load_ckpt
@@ -144,6 +148,9 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
         from bunraku.animate.sway import with_hair_sway
 
         rig = with_hair_sway(rig, prepared.static)
+    from bunraku.animate.structural import with_structural_keyposes
+
+    rig = with_structural_keyposes(rig, prepared.static)
     validate(rig)
     if timings is not None:
         timings.update(inner)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from bunraku.animate.checkpoint import DEFAULT_DIR, load
+from bunraku.animate.structural import STRUCTURAL_PARAMS
 from bunraku.cli import main
 from bunraku.rig.bundle import load as load_bundle
 from bunraku.rig.parameters import VOCAB_8
@@ -37,8 +38,9 @@ def test_animate_psd_writes_all_13_passes(tmp_path, example_paths, capsys):
     rig = load_bundle(out)
     params = {t.parameter for t in rig.tracks}
     sway = {"ParamHairFront", "ParamHairSide", "ParamHairBack"}  # bunraku.animate.sway, for physics
-    assert params == set(VOCAB_8) | sway
-    keys = {(t.parameter, float(k)) for t in rig.tracks for k in t.keys if t.parameter not in sway}
+    built = set(STRUCTURAL_PARAMS)  # bunraku.animate.structural: gaze, brows, breath, body lean
+    assert params == set(VOCAB_8) | sway | built
+    keys = {(t.parameter, float(k)) for t in rig.tracks for k in t.keys if t.parameter in VOCAB_8}
     p = {q.id: q for q in rig.parameters}
     non_rest = {(pid, k) for pid, k in keys if abs(k - p[pid].default) > 1e-9}
     assert len(non_rest) == 13

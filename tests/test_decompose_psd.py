@@ -58,9 +58,9 @@ def test_psd_order_groups_clipping_hidden(psd_path):
     stack = load_layer_stack(psd_path)
     assert (stack.width, stack.height) == (W, H)
     names = [l.name for l in stack.layers]
-    # back to front; the clipped shade merged into 顔, hidden group and layer gone
-    assert names == ["背景", "顔", "白目", "瞳", "Layer 7"]
-    bg, face, white, iris, other = stack.layers
+    # back to front; the clipped shade its own layer clipped to 顔, hidden group and layer gone
+    assert names == ["背景", "顔", "影", "白目", "瞳", "Layer 7"]
+    bg, face, shade, white, iris, other = stack.layers
     assert bg.static and not face.static
     assert face.cls == "face/skin"
     # sides from the group name 右目 (the character's right)
@@ -68,11 +68,17 @@ def test_psd_order_groups_clipping_hidden(psd_path):
     assert white.part == "右目"
     # group opacity 128/255 multiplies into the children's alpha
     assert white.texture[..., 3].max() == 128
-    # clipping: multiply merged inside the base's alpha only (x < 12), not beyond its box
-    canvas = place_on_canvas(face.texture, face.box, W, H)
-    assert tuple(canvas[10, 8, :3]) == (100, 50, 25)
-    assert tuple(canvas[10, 15]) == (200, 100, 50, 255)
-    assert canvas[10, 2, 3] == 0  # the shade does not leak outside the face
+    # clipping: the shade keeps its own pixels and blend, clipped to the face (its class,
+    # since its name says nothing); drawn, the multiply lands inside the face only
+    assert shade.masks == (1,) and shade.blend == "multiply" and shade.cls == "face/skin"
+    assert face.masks == () and tuple(place_on_canvas(face.texture, face.box, W, H)[10, 8]) == (200, 100, 50, 255)
+    from bunraku.pipeline import rig_from_stack
+    from bunraku.render import render
+
+    drawn = render(rig_from_stack(stack)[0])
+    assert np.abs(drawn[20, 8, :3].astype(int) - (100, 50, 25)).max() <= 2
+    assert tuple(drawn[20, 15, :3]) == (200, 100, 50)
+    assert tuple(drawn[20, 2, :3]) == (10, 20, 30)  # the shade does not leak outside the face
     # 2-px transparent margin around the alpha box
     assert face.box == (5 - MARGIN_PX, 5 - MARGIN_PX, 15 + 2 * MARGIN_PX, 20 + 2 * MARGIN_PX)
     assert face.texture[:MARGIN_PX, :, 3].max() == 0

@@ -226,3 +226,34 @@ def test_a_made_rig_clips_each_iris_to_its_eye_white():
     assert MAX_LOST < 0.1
     # a rig whose input brought masks keeps them as they are
     assert with_eye_masks(clipped) == (clipped, [])
+
+
+def test_a_psd_clipping_group_comes_back_as_a_clipped_layer(tmp_path):
+    """An iris clipped to its eye white, exported to PSD (Photoshop's clipping flag) and
+    read back: still its own layer, clipped to the white, so it can move and hide."""
+    from bunraku.decompose.psd import load_psd
+    from bunraku.export.psd import export_psd
+    from bunraku.pipeline import rig_from_stack
+
+    rig = Rig(Canvas(64, 64), [
+        dataclasses.replace(_square("white", (255, 255, 255, 255), (10, 10, 30, 20)), name="eye white L",
+                            cls="eyes/white_l"),
+        dataclasses.replace(_square("iris", (40, 80, 200, 255), (20, 5, 20, 40), masks=("white",)),
+                            name="iris L"),
+        dataclasses.replace(_square("shade", (0, 0, 0, 60), (15, 12, 10, 10), masks=("white",)),
+                            name="layer 7"),
+    ], [], [], {})
+    stack = load_psd(export_psd(rig, tmp_path / "eye.psd"))
+    assert [(sl.name, sl.cls, sl.masks) for sl in stack.layers] == [
+        ("eye white L", "eyes/white_l", ()), ("iris L", "eyes/iris_l", (0,)),
+        ("layer 7", "eyes/white_l", (0,))]  # a clipped layer named nothing takes its base's class
+    # the iris's pixels come back whole, not cut to the white: the clip does the cutting
+    assert int((stack.layers[1].texture[..., 3] == 255).sum()) == 20 * 40
+    made, _, _ = rig_from_stack(stack)
+    assert [l.masks for l in made.layers] == [(), (made.layers[0].id,), (made.layers[0].id,)]
+    # drawn as the rig it came from, up to the meshes made from alpha at the edges (an
+    # unclipped iris would show above and below the white)
+    loose = Rig(made.canvas, prune_masks([dataclasses.replace(l, masks=()) for l in made.layers]), [], [], {})
+    a = render(rig, size=64).astype(float)
+    clipped, unclipped = psnr(a, render(made, size=64).astype(float), 255.0), psnr(a, render(loose, size=64), 255.0)
+    assert clipped > unclipped + 5.0, (clipped, unclipped)

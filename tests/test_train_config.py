@@ -75,12 +75,14 @@ def _recipe(argv: list[str]):
 
 def test_shipped_checkpoint_predicts_bit_for_bit_as_before(tmp_path):
     out = tmp_path / "a.bunraku"
-    # the checkpoint's own field: the blink as the model predicts it, no hair sway added
+    # the checkpoint's own field: the blink as the model predicts it, no hair sway added,
+    # only the parameters it predicts (not the gaze, brows and breath built from classes)
     assert main(["animate", EXAMPLE, "-o", str(out), "--blink", "model", "--no-sway"]) == 0
     from bunraku.rig.bundle import load as load_bundle
 
+    vocab = set(load().vocab)
     h = hashlib.sha256()
-    for t in sorted(load_bundle(out).tracks, key=lambda t: (t.parameter, t.layer)):
+    for t in sorted((t for t in load_bundle(out).tracks if t.parameter in vocab), key=lambda t: (t.parameter, t.layer)):
         h.update(np.ascontiguousarray(t.offsets).tobytes())
     assert h.hexdigest() == SHIPPED_OFFSETS_SHA256
     # The shipped record says "off" the old way; it loads in the one current spelling.

@@ -13,13 +13,15 @@ highlights vanish under it. Here:
   centre lies below the eye's middle), else at ``CLOSE_AT`` of the box's height;
 - every white and iris vertex goes straight down or up onto the closing line: their
   triangles collapse to zero area, so nothing of them shows;
-- every lash vertex above the eye's middle comes down by the distance, in its column,
-  from the white's upper contour to the closing line (the contour read as the highest
-  white vertex in each of ``CONTOUR_BANDS`` column bands, linear between them and held
-  beyond the outer bands): the lid's lower edge, which follows that contour, lands on
-  the line, so the eye shuts in a line where the white was; where the white's corners
-  already lie near the line, the lid's corners hardly move. Lash vertices below the
-  middle (the lower lid) stay.
+- every vertex of an upper lash layer (one whose centre lies above the eye's middle)
+  comes down by the distance, in its column, from the white's upper contour to the
+  closing line (the contour read as the highest white vertex in each of
+  ``CONTOUR_BANDS`` column bands, smoothed by a least-squares parabola through them and
+  held at the eye's side edges): the lid's lower edge, which follows that contour,
+  lands on the line, so the eye shuts in a line where the white was; where the white's
+  corners already lie near the line, the lid's corners hardly move. The whole layer
+  moves by its columns, so a lid whose corners dip below the middle does not tear. The
+  lower lash layers stay.
 
 Any other layer's keypose is left to the model.
 """
@@ -64,14 +66,23 @@ def eye_closure(vertices: np.ndarray, starts: np.ndarray, cls: list[str], side: 
     # follows it, and shutting brings that contour down onto the closing line
     edges = np.linspace(x0, x1, CONTOUR_BANDS + 1)
     band = np.clip(np.searchsorted(edges, pts[:, 0], side="right") - 1, 0, CONTOUR_BANDS - 1)
-    cols = [(0.5 * (edges[k] + edges[k + 1]), pts[band == k, 1].min()) for k in range(CONTOUR_BANDS)
+    cols = [tuple(pts[band == k][np.argmin(pts[band == k, 1])]) for k in range(CONTOUR_BANDS)
             if (band == k).any()]
     col_x, col_top = (np.array(c) for c in zip(*cols))
+    # a smooth arch through the band tops: a generated mesh's vertices sample the contour
+    # unevenly, and a lid shifted by a jagged contour lands as a zigzag
+    if len(col_x) >= 3:
+        arch = np.polynomial.Polynomial.fit(col_x, col_top, 2)
+    else:
+        arch = lambda x: np.interp(x, col_x, col_top)  # noqa: E731
     for i in layers["lash"]:
+        if i in lower:
+            continue
         a, b = starts[i], starts[i + 1]
-        reach = np.maximum(close - np.interp(v[a:b, 0], col_x, col_top), 0.0)
-        above = v[a:b, 1] < middle
-        out[a:b, 1] = np.where(above, reach, 0.0)
+        # the whole upper lid moves by its column's reach: a lid whose corners dip below
+        # the middle is not torn apart there (its corners hardly move anyway)
+        x = np.clip(v[a:b, 0], x0, x1)
+        out[a:b, 1] = np.maximum(close - arch(x), 0.0)
     return out.astype(np.float32)
 
 

@@ -91,11 +91,14 @@ def neutral_vertices(rig: Rig) -> list[np.ndarray]:
 def rig_records(rig: Rig, params: list[str] | None = None) -> list[Record]:
     """Every keypose of every parameter (canonical id; only ``params`` if given) but the
     neutral one, with its displacement field from the neutral pose, skipping keyposes
-    that move nothing."""
+    that move nothing. A layer hidden in the neutral pose (opacity 0: a mask, or a
+    drawable a key switches on, such as a closed eye drawn apart) counts as still: what
+    it does is a runtime's switch, not a motion of the art a viewer sees at rest."""
     poser = Poser(rig)
     neutral = neutral_values(rig)
     rest = poser(neutral)
     rest_v = np.concatenate(rest.vertices) if rest.vertices else np.zeros((0, 2))
+    shown = np.repeat(rest.opacity > 0, [len(v) for v in rest.vertices]) if rest.vertices else np.zeros(0, bool)
     keys: dict[str, set[float]] = {}
     for t in rig.tracks:
         keys.setdefault(t.parameter, set()).update(float(k) for k in t.keys)
@@ -108,6 +111,7 @@ def rig_records(rig: Rig, params: list[str] | None = None) -> list[Record]:
             if abs(q - neutral[p.id]) < 1e-6 or q < p.min - 1e-6 or q > p.max + 1e-6:
                 continue
             off = np.concatenate(poser({**neutral, p.id: q}).vertices) - rest_v
+            off[~shown] = 0.0
             if not np.any(np.abs(off) > 0):
                 continue
             out.append(Record(cid, float(q), float(p.unit(q)), off.astype(np.float32)))

@@ -152,9 +152,12 @@ def _load_manifest(folder: Path) -> LayerStack:
             blend = entry.get("blend", "normal")
             if blend not in BLEND_MODES:
                 raise UserError(f"{where}.blend {blend!r} is not one of {', '.join(BLEND_MODES)}")
+            masks = entry.get("masks", [])
+            if not isinstance(masks, list) or not all(type(j) is int and 0 <= j < i for j in masks):
+                raise UserError(f"{where}.masks {masks!r}: must list indices of earlier layers")
             layers.append(StackLayer(str(entry["name"]), entry["cls"], texture, box,
                                      static=bool(entry.get("static", False)),
-                                     part=str(entry.get("part", "")), blend=blend))
+                                     part=str(entry.get("part", "")), blend=blend, masks=tuple(masks)))
     except (KeyError, TypeError, ValueError, json.JSONDecodeError, RecursionError, OSError) as e:
         detail = str(e).splitlines()[0] if str(e) else ""
         raise UserError(f"{path}: malformed manifest ({type(e).__name__}: {detail})") from None
@@ -179,6 +182,8 @@ def write_stack(stack: LayerStack, out_dir: str | Path, force: bool = False) -> 
                  "box": list(layer.box), "static": layer.static, "part": layer.part}
         if layer.blend != "normal":  # written only where it says something: older stacks stay byte-identical
             entry["blend"] = layer.blend
+        if layer.masks:
+            entry["masks"] = list(layer.masks)
         entries.append(entry)
     doc = {"format": FORMAT, "version": VERSION, "width": stack.width,
            "height": stack.height, "source": stack.source, "notes": stack.notes,

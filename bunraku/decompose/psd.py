@@ -174,30 +174,64 @@ class _Walker:
                                   "supported; composited as normal")
             for clip in layer.clip_layers:
                 self._merged.add(id(clip))
-            self._add(layer, where, groups, opacity, blend)
+            base = self._add(layer, where, groups, opacity, blend)
+            # a clipping group stays apart: each clipped layer becomes its own layer,
+            # clipped to the base (Layer.masks), so an iris clipped to its eye white can
+            # move and hide under the lids as in a Live2D rig
+            for clip in layer.clip_layers:
+                cwhere = "/".join([*reversed(groups), clip.name])
+                if not clip.visible or clip.is_group() or clip.kind in _SKIPPED_KINDS:
+                    continue
+                if base is None:
+                    self.notes.append(f"layer {cwhere!r}: clipped to a layer with no visible pixels; dropped")
+                    continue
+                cblend = _LAYER_BLENDS.get(clip.blend_mode)
+                if cblend is None:
+                    cblend = "normal"
+                    self.notes.append(f"layer {cwhere!r}: blend mode {clip.blend_mode.name} is not "
+                                      "supported; composited as normal")
+                self._add(clip, cwhere, groups, opacity * clip.opacity / 255.0, cblend, clipped_to=base)
 
-    def _add(self, layer, where: str, groups: list[str], opacity: float, blend: str) -> None:
+    def _add(self, layer, where: str, groups: list[str], opacity: float, blend: str,
+             clipped_to: int | None = None) -> int | None:
+        """Append ``layer`` (its own pixels: a clipping group's base without its clipped
+        layers; a clipped layer ``clipped_to`` the base's index, unclipped, taking the
+        base's class when its name says nothing); its index, or None when it is dropped."""
         _check_channels(layer, f"{self.path}: layer {where!r}", self.depth, self.version)
         x0, y0, x1, y1 = layer.bbox
         x0, y0 = max(x0, 0), max(y0, 0)
         x1, y1 = min(x1, self.width), min(y1, self.height)
-        image = layer.composite(viewport=(x0, y0, x1, y1)) if x1 > x0 and y1 > y0 else None
+        rgba = None
+        if x1 > x0 and y1 > y0 and clipped_to is None:
+            image = layer.composite(viewport=(x0, y0, x1, y1), layer_filter=lambda x: x is layer)
+            rgba = None if image is None else np.array(image.convert("RGBA"))
+        elif x1 > x0 and y1 > y0:
+            # psd-tools composites a clipped layer alone as clipped to nothing: its raw
+            # pixels, at its own opacity (in ``opacity``)
+            image = layer.topil()
+            if image is not None:
+                bx, by = layer.bbox[:2]
+                rgba = np.array(image.convert("RGBA"))[y0 - by:y1 - by, x0 - bx:x1 - bx]
         cropped = None
-        if image is not None:
-            rgba = np.array(image.convert("RGBA"))
+        if rgba is not None:
             if opacity < 1.0:
                 rgba[..., 3] = np.round(rgba[..., 3] * opacity).astype(np.uint8)
             cropped = crop_to_alpha(rgba, x0, y0)
         if cropped is None:
             self.notes.append(f"layer {where!r}: no visible pixels inside the canvas; dropped")
-            return
+            return None
         texture, box = cropped
         a = texture[..., 3].astype(np.float64)
         centre_x = box[0] + (a.sum(axis=0) * np.arange(box[2])).sum() / a.sum()
         match = classify([layer.name, *groups], centre_x, self.width)
-        if not match.recognised and not match.background:
+        cls, static = match.subclass, match.background
+        if clipped_to is not None and not match.recognised:
+            cls, static = self.layers[clipped_to].cls, self.layers[clipped_to].static
+        elif not match.recognised and not match.background:
             self.notes.append(f"layer {where!r}: name not recognised; classed {match.subclass}")
         self.layers.append(StackLayer(
-            name=layer.name, cls=match.subclass, texture=texture, box=box,
-            static=match.background, part=groups[0] if groups else "", blend=blend,
+            name=layer.name, cls=cls, texture=texture, box=box,
+            static=static, part=groups[0] if groups else "", blend=blend,
+            masks=() if clipped_to is None else (clipped_to,),
         ))
+        return len(self.layers) - 1

@@ -12,7 +12,9 @@ class StackLayer:
     """One layer. texture: (h, w, 4) uint8 straight alpha; box: (x, y, w, h) canvas pixels
     where the texture sits; cls: a taxonomy subclass id (``bunraku.rig.taxonomy``);
     static: True for non-character content (backgrounds, props) that must not animate;
-    blend: how it composites onto the layers below (``bunraku.rig.model.BLEND_MODES``)."""
+    blend: how it composites onto the layers below (``bunraku.rig.model.BLEND_MODES``);
+    masks: indices of the earlier layers of the stack that clip it (a PSD clipping group's
+    base), drawn only inside their coverage (``bunraku.rig.model.Layer.masks``)."""
 
     name: str
     cls: str
@@ -21,6 +23,7 @@ class StackLayer:
     static: bool = False
     part: str = ""
     blend: str = "normal"
+    masks: tuple[int, ...] = ()
 
 
 @dataclass

@@ -145,11 +145,14 @@ class Renderer:
             self._ss_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self._fbo = ctx.framebuffer(color_attachments=[self._ss_tex])
             self._masks = rig.mask_indices()
-            self._mask_tex = self._mask_fbo = None
+            self._mask_tex = self._mask_fbo = self._no_mask = None
             if any(self._masks):
                 self._mask_tex = ctx.texture((self._fw, self._fh), 4, dtype="f1")
                 self._mask_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
                 self._mask_fbo = ctx.framebuffer(color_attachments=[self._mask_tex])
+                # bound to the mask's unit while the mask itself is drawn into: a texture
+                # that is both sampled and the target is a feedback loop (undefined in GL)
+                self._no_mask = ctx.texture((1, 1), 4, dtype="f1")
             self._out = ctx.framebuffer(color_attachments=[ctx.renderbuffer((self.width, self.height), 4, dtype="f4")])
             self._out8 = ctx.framebuffer(color_attachments=[ctx.renderbuffer((self.width, self.height), 4, dtype="f1")])
             self._resolve_vao = ctx.vertex_array(_resolve_program(), [])
@@ -244,6 +247,7 @@ class Renderer:
         """Draw the union of the layers ``mask`` (indices) into the mask target's alpha,
         then make the main framebuffer current again (blend left as "over")."""
         ctx, prog = _context(), _program()
+        self._no_mask.use(1)
         self._mask_fbo.use()
         self._mask_fbo.clear(0.0, 0.0, 0.0, 0.0)
         ctx.blend_func = _BLEND_FUNCS["normal"]
@@ -276,7 +280,7 @@ class Renderer:
             for obj in (self._vao, self._pos, self._uv, self._ibo):
                 obj.release()
             for obj in (self._fbo, self._out, self._out8, self._ss_tex, self._resolve_vao,
-                        self._mask_fbo, self._mask_tex):
+                        self._mask_fbo, self._mask_tex, self._no_mask):
                 if obj is not None:
                     obj.release()
         self._layers = []

@@ -17,6 +17,8 @@ characters of a fold (``fit(train_characters)``); oracles read the artist's own 
 - ``TranslationOracle``: each layer's own mean displacement (rigid translation).
 - ``FFDOracle(n)``: an n × n Bernstein lattice over each layer's rest bounding box fitted
   by least squares to that layer's field (the paper's expressiveness ceiling).
+- ``Structural``: not fitted: the gaze, brow, breath and body-lean keyposes a made rig
+  gets (``bunraku.animate.structural``), scored on those parameters only.
 
 The learned baselines are model configurations trained by the same loop:
 ``per_layer_config`` (Eq. 11's block-diagonal mask) and ``coordinate_mlp_config`` (no
@@ -139,6 +141,29 @@ class FFDOracle:
             ctrl, *_ = np.linalg.lstsq(basis, off[a:b], rcond=None)
             out[a:b] = basis @ ctrl
         return out.astype(np.float32)
+
+
+class Structural:
+    """The keyposes ``bunraku.animate.structural`` builds from classes and rest geometry
+    (gaze, brows, breath, body lean), scored on its own parameters only (``vocab``)."""
+
+    name = "structural (built from classes)"
+
+    def __init__(self) -> None:
+        from bunraku.animate.structural import STRUCTURAL_PARAMS
+
+        self.vocab = list(STRUCTURAL_PARAMS)
+
+    def fit(self, train: list[Character]) -> Structural:
+        return self
+
+    def predict(self, c: Character, r: Record) -> np.ndarray:
+        from bunraku.animate.structural import max_pose, offsets_at
+
+        at_max = max_pose(r.param, c.vertices, c.starts, c.cls)
+        if at_max is None:
+            return np.zeros((len(c.vertices), 2), np.float32)
+        return offsets_at(r.param, r.qbar, at_max).astype(np.float32)
 
 
 FITTED_BASELINES = (ZeroMotion, ConstantDirection, ClassMean)

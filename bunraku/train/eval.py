@@ -64,6 +64,10 @@ def cross_validate(characters, vocab: list[str], model_cfgs: dict, train_cfg, k:
                 b = cls().fit(tr)
                 b.vocab = vocab
                 predictors.append((b.name, b))
+            built = B.Structural()
+            built.vocab = [p for p in built.vocab if p in vocab]
+            if built.vocab:
+                predictors.append((built.name, built))
         for name, p in predictors:
             t = evaluate(p, te, params=params)
             triples.setdefault(name, []).extend(t)
