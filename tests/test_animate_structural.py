@@ -39,8 +39,7 @@ def test_a_made_rig_looks_raises_its_brows_and_breathes():
         for q in (-1.0, 1.0):
             looked = pose(out, {"ParamEyeBallX": q})
             j0, j1 = _extent(out, looked, f"eyes/iris_{side}")
-            slack = ((w1 - w0) - (i1 - i0))[0] / 2
-            np.testing.assert_allclose(j0[0] - i0[0], q * GAZE_X * slack, atol=1e-6)
+            np.testing.assert_allclose(j0[0] - i0[0], q * GAZE_X * (w1 - w0)[0], atol=1e-6)
             # inside the white it was drawn in: the clip never has to cut it
             assert w0[0] <= j0[0] and j1[0] <= w1[0]
             np.testing.assert_array_equal(_extent(out, looked, f"eyes/white_{side}")[0], w0)

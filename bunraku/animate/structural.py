@@ -8,9 +8,8 @@ simple, rigid move of a few layer groups, the same from one character to the nex
 here it is built, not learned:
 
 - **ParamEyeBallX / ParamEyeBallY** (gaze): each eye's iris layers (``eyes/iris_{s}``,
-  highlights included) translate inside that eye's whites, by ``GAZE_X`` / ``GAZE_Y`` of
-  the slack (half the whites' extent minus the iris's) at ±1; +X looks to image right,
-  +Y up. The irises are clipped to the whites (``bunraku.animate.clipping``), so they
+  highlights included) translate inside that eye's whites, by ``GAZE_X`` of the whites'
+  width / ``GAZE_Y`` of their height at ±1; +X looks to image right, +Y up. The irises are clipped to the whites (``bunraku.animate.clipping``), so they
   never leave the eye. An eye with no white gets no gaze.
 - **ParamBrowLY / ParamBrowRY**: the brow layers of that side move up by ``BROW_Y`` of
   the face's height at +1, down at -1.
@@ -37,9 +36,11 @@ from bunraku.rig.parameters import STANDARD
 __all__ = ["BODY_Y", "BREATH", "BROW_Y", "GAZE_X", "GAZE_Y", "STRUCTURAL_PARAMS", "max_pose", "offsets_at",
            "with_structural_keyposes"]
 
-#: Gaze reach at ±1 as a fraction of the iris's slack inside the whites (x, y).
-GAZE_X = 0.33
-GAZE_Y = 0.19
+#: Gaze reach at ±1 as a fraction of the eye whites' width (x) and height (y). Not of the
+#: slack the iris has inside them: an iris is often drawn taller than its white (the clip
+#: cuts it), and artists move it up and down all the same.
+GAZE_X = 0.058
+GAZE_Y = 0.038
 #: Brow rise at +1, as a fraction of the face's height.
 BROW_Y = 0.037
 #: Head rise at the breath's maximum and at the body's full forward lean, fraction of the face's height.
@@ -81,8 +82,8 @@ def max_pose(param: str, vertices: np.ndarray, starts: np.ndarray, cls: list[str
             iris = _extent(v, starts, irises)
             if whites is None or iris is None:
                 continue
-            slack = np.maximum(0.0, ((whites[1] - whites[0]) - (iris[1] - iris[0])) / 2.0)
-            step = np.array([GAZE_X * slack[0], 0.0]) if param == "ParamEyeBallX" else np.array([0.0, -GAZE_Y * slack[1]])
+            size = whites[1] - whites[0]
+            step = np.array([GAZE_X * size[0], 0.0]) if param == "ParamEyeBallX" else np.array([0.0, -GAZE_Y * size[1]])
             for i in irises:
                 out[starts[i]:starts[i + 1]] = step
                 moved = True
