@@ -39,3 +39,32 @@ def test_a_made_rig_exports_what_vtube_studio_reads(tmp_path):
         seg = np.asarray(c["Segments"], float)
         assert seg[1] == seg[-1], c["Id"]  # first value = last value: no jump when the app loops it
         assert c["Id"] in ids
+
+
+def test_hair_swings_after_a_head_turn_and_settles_in_the_official_framework(tmp_path):
+    """The export's physics3.json stepped by the official framework (live2d-py's
+    ``UpdatePhysics``, 60 steps a second): the head turns 30° at once and holds; every
+    hair sway parameter swings (measured peaks 1.0 / 1.0 / 0.94 of its range for front /
+    side / back) and settles (to within 5 % of its peak in 0.83 / 0.92 / 1.13 s)."""
+    import pytest
+
+    from bunraku.animate.sway import SWAY_PARAMS
+    from bunraku.cubism.official_render import OfficialRendererUnavailable, physics_official
+
+    rig = animate(prepare(example_psd_path()))
+    res = export_cubism(rig, tmp_path / "me")
+    sway = sorted(set(SWAY_PARAMS.values()) & {p.id for p in rig.parameters})
+    assert sway
+    turn, frames = 30, 360
+    try:
+        track = physics_official(tmp_path / "me" / res.model3, {"ParamAngleX": [0.0] * turn + [30.0] * (frames - turn)},
+                                 sway)
+    except OfficialRendererUnavailable as e:
+        pytest.skip(f"official Cubism framework unavailable here: {e}")
+    for pid in sway:
+        v = track[pid]
+        assert np.abs(v[:turn]).max() < 1e-6  # still before the turn
+        peak = np.abs(v[turn:]).max()
+        assert peak >= 0.3, (pid, peak)
+        moving = np.nonzero(np.abs(v[turn:]) > 0.05 * peak)[0]
+        assert (moving.max() + 1) / 60.0 <= 3.0, pid  # settled within 3 s

@@ -122,6 +122,16 @@ def _worker(job_path: str) -> None:
     model.Resize(w, h)
     model.SetAutoBreath(False)
     model.SetAutoBlink(False)
+    if "physics" in job:
+        ph = job["physics"]
+        track: dict[str, list[float]] = {pid: [] for pid in ph["outputs"]}
+        for f in range(ph["frames"]):
+            for pid, values in ph["inputs"].items():
+                model.SetParamById(pid, float(values[f]))
+            model.UpdatePhysics(float(ph["dt"]))
+            for pid in ph["outputs"]:
+                track[pid].append(float(model.GetParamValueById(pid)))
+        (Path(job["out"]) / "physics.json").write_text(json.dumps(track))
     for i, values in enumerate(job["poses"]):
         model.Update()
         model.ResetAllParameters()
@@ -142,9 +152,25 @@ def render_official(model3: str | Path, poses: list[dict[str, float]], size: tup
                     timeout: float = 300.0) -> list[np.ndarray]:
     """Render ``poses`` ({parameter id: value}, others at default) of the model at
     ``model3``; ``size`` = (width, height) px, the canvas size for a 1:1 comparison."""
+    return _run(model3, poses, size, timeout)[0]
+
+
+def physics_official(model3: str | Path, inputs: dict[str, list[float]], outputs: list[str],
+                     dt: float = 1.0 / 60.0, timeout: float = 300.0) -> dict[str, np.ndarray]:
+    """Step the model's ``physics3.json`` in the official framework: frame by frame, set
+    the ``inputs`` ({parameter id: one value per frame}), advance the physics by ``dt``
+    seconds (``UpdatePhysics``) and read the ``outputs``. {output id: (frames,) float64}."""
+    frames = len(next(iter(inputs.values()))) if inputs else 0
+    job = {"frames": frames, "dt": dt, "inputs": inputs, "outputs": list(outputs)}
+    return _run(model3, [], (16, 16), timeout, job)[1]
+
+
+def _run(model3, poses, size, timeout, physics: dict | None = None):
     pkg = private_package()
     with tempfile.TemporaryDirectory(prefix="bunraku-official-") as tmp:
         job = {"model3": str(Path(model3).resolve()), "poses": poses, "size": list(size), "out": tmp}
+        if physics is not None:
+            job["physics"] = physics
         jp = Path(tmp) / "job.json"
         jp.write_text(json.dumps(job))
         env = dict(os.environ)
@@ -159,4 +185,8 @@ def render_official(model3: str | Path, poses: list[dict[str, float]], size: tup
             tail = (r.stderr or "").strip().splitlines()[-3:]
             raise OfficialRendererUnavailable(
                 f"the official renderer failed (exit {r.returncode}): {' | '.join(tail)}")
-        return [np.load(Path(tmp) / f"{i:04d}.npy") for i in range(len(poses))]
+        images = [np.load(Path(tmp) / f"{i:04d}.npy") for i in range(len(poses))]
+        track = None
+        if physics is not None:
+            track = {k: np.asarray(v, np.float64) for k, v in json.loads((Path(tmp) / "physics.json").read_text()).items()}
+        return images, track
