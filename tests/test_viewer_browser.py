@@ -509,3 +509,33 @@ def test_bad_layer_masks_show_a_readable_error(browser, tmp_path, how, page_erro
         assert f"rig.json: layers[2] ({json.dumps(d['id'])}){want}" in msg, msg
         page.close()
     assert not page_errors
+
+
+def test_hair_swings_after_a_head_turn_and_settles(browser, tmp_path, page_errors):
+    """A made rig's sway parameters under the viewer's hair physics: still until the head
+    moves; a 30° turn swings them, they come to rest again; off, they go back to rest."""
+    from bunraku.example import example_psd_path
+    from bunraku.pipeline import animate, prepare
+
+    rig = animate(prepare(example_psd_path()))
+    save(rig, tmp_path / "made.bunraku")
+    sway = [p for p in ("ParamHairFront", "ParamHairSide", "ParamHairBack") if p in {q.id for q in rig.parameters}]
+    assert sway
+    with running(tmp_path / "made.bunraku") as server:
+        page, state = viewer(browser, server.url, page_errors)
+        assert state == "ready"
+        page.evaluate("window.bunraku.setPhysics(true)")
+        page.wait_for_timeout(300)
+        assert all(abs(values(page)[p]) < 1e-9 for p in sway)  # the head has not moved
+        page.evaluate("window.bunraku.setValues({ParamAngleX: 30})")
+        page.wait_for_timeout(250)
+        swung = values(page)
+        assert max(abs(swung[p]) for p in sway) > 0.2, swung
+        page.wait_for_timeout(4500)
+        rest = values(page)
+        assert all(abs(rest[p]) < 0.05 for p in sway), rest
+        assert page.evaluate("document.getElementById('physics').checked")
+        page.evaluate("window.bunraku.setPhysics(false)")
+        assert all(values(page)[p] == 0 for p in sway)
+        page.close()
+    assert not page_errors

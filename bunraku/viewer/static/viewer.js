@@ -388,6 +388,68 @@ const LOOK = [
   ["ParamEyeBallY", 0, 1.0],
 ];
 
+// Hair physics: each sway parameter a made rig has (bunraku.animate.sway) is a damped
+// pendulum, frequency in Hz, that the head's motion kicks the other way: turning the
+// head 30 degrees at once swings it about its whole range, and it settles in ~2 s (the
+// Cubism export's physics3.json does the same in the official framework).
+const SWAY = [["ParamHairFront", 1.6], ["ParamHairSide", 1.3], ["ParamHairBack", 1.0]];
+const SWAY_DAMPING = 0.25;
+// What moves the head, and how much of each parameter's half range counts.
+const HEAD_INPUT = [["ParamAngleX", 1.0], ["ParamAngleZ", 0.5], ["ParamBodyAngleX", 0.5], ["ParamBodyAngleZ", 0.5]];
+
+class SwayPhysics {
+  constructor(params, moving) {
+    this.params = params;
+    this.ids = SWAY.filter(([id]) => params.has(id) && moving.has(id));
+    this.state = new Map(this.ids.map(([id]) => [id, { x: 0, v: 0 }]));
+    this.head = null; // the head input at the last step, and its rate
+    this.rate = 0;
+  }
+
+  headOf(values) {
+    let h = 0;
+    for (const [id, w] of HEAD_INPUT) {
+      const p = this.params.get(id);
+      if (p && p.max > p.min) h += (w * (2 * (values[id] - p.min))) / (p.max - p.min) - w;
+    }
+    return h;
+  }
+
+  // Advances dt seconds with the head at ``values``; writes the sway parameters into them.
+  step(values, dt) {
+    const h = this.headOf(values);
+    if (this.head === null) this.head = h;
+    dt = Math.min(Math.max(dt, 0), 0.1);
+    const rate = dt > 0 ? (h - this.head) / dt : 0;
+    const kick = rate - this.rate;
+    this.head = h;
+    this.rate = rate;
+    const n = Math.max(1, Math.ceil(dt / (1 / 240)));
+    const ds = dt / n;
+    for (const [id, hz] of this.ids) {
+      const w = 2 * Math.PI * hz;
+      const st = this.state.get(id);
+      st.v -= w * kick;
+      for (let i = 0; i < n; i++) {
+        st.v += (-w * w * st.x - 2 * SWAY_DAMPING * w * st.v) * ds;
+        st.x += st.v * ds;
+      }
+      values[id] = towards(this.params.get(id), Math.max(-1, Math.min(1, st.x)));
+    }
+  }
+
+  moving() {
+    for (const st of this.state.values()) if (Math.abs(st.x) > 1e-3 || Math.abs(st.v) > 1e-3) return true;
+    return false;
+  }
+
+  reset() {
+    for (const st of this.state.values()) Object.assign(st, { x: 0, v: 0 });
+    this.head = null;
+    this.rate = 0;
+  }
+}
+
 // The idle loop at time t seconds: {look: [x, y], breath in [0,1], blink closure in [0,1]}.
 // Periods are incommensurate so the motion does not visibly repeat.
 function idleAt(t) {
@@ -418,6 +480,9 @@ class Viewer {
     this.dragging = false;
     this.idle = false;
     this.idleT0 = 0;
+    this.sway = new SwayPhysics(this.params, new Set(rig.tracks.map((t) => t.parameter)));
+    this.physics = false;
+    this.lastStep = null;
     this.fieldCache = new Map();
     this.frameTimes = [];
     this.drawTimes = [];
@@ -523,6 +588,8 @@ class Viewer {
     $("reset").addEventListener("click", () => this.reset());
     $("snapshot").addEventListener("click", () => this.snapshot());
     $("idle").addEventListener("change", (e) => this.setIdle(e.target.checked));
+    $("physics").disabled = !this.sway.ids.length;
+    $("physics").addEventListener("change", (e) => this.setPhysics(e.target.checked));
     for (const id of ["mesh", "field", "field-param", "field-end"]) $(id).addEventListener("change", () => this.requestDraw());
 
     const c = this.canvas;
@@ -591,6 +658,19 @@ class Viewer {
     this.requestDraw();
   }
 
+  setPhysics(on) {
+    this.physics = on && this.sway.ids.length > 0;
+    $("physics").checked = this.physics;
+    this.sway.reset();
+    this.lastStep = null;
+    for (const [pid] of this.sway.ids) {
+      this.sliders.get(pid).div.classList.toggle("driven", this.physics);
+      if (!this.physics) this.values[pid] = this.params.get(pid).default;
+    }
+    this.syncSliders();
+    this.requestDraw();
+  }
+
   idleParams() {
     const ids = [...LOOK.map((l) => l[0]), "ParamBreath", "ParamEyeLOpen", "ParamEyeROpen"];
     return ids.filter((id) => this.params.has(id));
@@ -639,14 +719,18 @@ class Viewer {
 
   frame(now) {
     this.rafPending = false;
-    const animating = this.idle;
-    if (animating) {
+    if (this.idle) {
       this.applyIdle(now);
       if (this.lastFrame !== null) push(this.frameTimes, now - this.lastFrame);
       this.lastFrame = now;
     }
+    if (this.physics) {
+      this.sway.step(this.values, this.lastStep === null ? 1 / 60 : (now - this.lastStep) / 1000);
+      this.lastStep = this.sway.moving() ? now : null;
+      this.syncSliders();
+    }
     this.drawNow();
-    if (animating) this.requestDraw();
+    if (this.idle || (this.physics && this.sway.moving())) this.requestDraw();
   }
 
   overlays() {
@@ -790,6 +874,7 @@ const ready = main().then(
       loadMs,
       values: () => ({ ...viewer.values }),
       setValues: (v) => viewer.setValues(v),
+      setPhysics: (on) => viewer.setPhysics(on),
       // the on-screen backing store, drawn now: premultiplied RGBA, rows top-down, base64
       readCanvas: () => {
         viewer.drawNow();
