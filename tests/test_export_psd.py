@@ -147,12 +147,19 @@ def test_a_masked_psd_composites_as_the_renderer_draws(masked):
     assert prem.max() <= 2
 
 
-def test_no_masks_no_clipping_no_notes(example, psd_path):
-    from bunraku.export.psd import psd_notes
+def test_the_examples_irises_clip_as_photoshop_clips_them(example, psd_path):
+    """Each iris of the example is clipped to the eye white right beneath it: exactly
+    those two layers get Photoshop's clipping flag, nothing is baked, no note; a rig
+    without masks writes no flag at all."""
+    import dataclasses
 
-    assert not any(l.masks for l in example.layers)
-    assert not any(l.clipping for l in PSDImage.open(psd_path).descendants())
+    from bunraku.export.psd import clipping_flags, psd_notes
+
+    assert sorted(l.id for l in example.layers if l.masks) == ["iris_l", "iris_r"]
+    assert sorted(l.name for l in PSDImage.open(psd_path).descendants() if l.clipping) == ["Iris L", "Iris R"]
     assert psd_notes(example) == []
+    bare = dataclasses.replace(example, layers=[dataclasses.replace(l, masks=()) for l in example.layers])
+    assert not any(clipping_flags(bare)) and psd_notes(bare) == []
 
 
 def test_clipping_stays_inside_a_group(masked):

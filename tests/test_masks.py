@@ -209,6 +209,11 @@ def test_a_made_rig_clips_each_iris_to_its_eye_white():
     from bunraku.recognize import label_rig
 
     rig, _ = label_rig(prepare(example_psd_path()).rig, "names")
+    assert [l.masks for l in rig.layers if l.cls.startswith("eyes/iris")] == [(rig.layers[i - 1].id,) for i, l in
+                                                                             enumerate(rig.layers)
+                                                                             if l.cls.startswith("eyes/iris")]
+    # as a PSD without clipping groups would come in
+    rig = dataclasses.replace(rig, layers=[dataclasses.replace(l, masks=()) for l in rig.layers])
     clipped, notes = with_eye_masks(rig)
     by_cls = {l.cls: l for l in clipped.layers}
     for side in "lr":

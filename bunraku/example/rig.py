@@ -109,7 +109,8 @@ def _keys(pid: str) -> list[float]:
 
 
 def build_example_rig() -> Rig:
-    """The example character as a Rig with tracks for the paper's 8 parameters."""
+    """The example character as a Rig with tracks for the paper's 8 parameters, each iris
+    clipped to its eye white (``Layer.masks``)."""
     canvas = Canvas(WIDTH, HEIGHT)
     drawn = draw_layers()
     layers, tracks = [], []
@@ -118,7 +119,9 @@ def build_example_rig() -> Rig:
         x, y, w, h = box
         tex = dl.canvas_rgba[y : y + h, x : x + w].copy()
         mesh = grid_mesh(tex[..., 3], box, canvas)
-        layers.append(Layer(dl.id, dl.name, dl.cls, tex, box, mesh, part=dl.group))
+        # each iris is clipped to its eye white, as a Live2D artist clips it: the lids hide it
+        masks = (f"eye_white_{dl.cls[-1]}",) if dl.cls.startswith("eyes/iris_") else ()
+        layers.append(Layer(dl.id, dl.name, dl.cls, tex, box, mesh, part=dl.group, masks=masks))
         rest_px = canvas.to_pixels(mesh.vertices)
         for pid in VOCAB_8:
             keys = _keys(pid)
