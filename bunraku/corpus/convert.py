@@ -11,7 +11,9 @@ Each visible drawable becomes a layer with the drawable's id. Frames:
   are the rest vertices in that box;
 * clipping masks stay live: ``Layer.masks`` names the mask drawables' layers (a mask
   drawable hidden at rest becomes a layer of opacity 0, since Cubism clips with it all
-  the same); only a mask drawable that cannot be a layer is baked into alpha at rest.
+  the same); only a mask drawable that cannot be a layer is baked into alpha at rest;
+* a drawable hidden at rest that a key shows is a layer of opacity 0 too, its texture
+  drawn at the key state that shows it most (its rest mesh may be collapsed to a point).
 
 Tracks: for every parameter of the vocabulary (the paper's 24 by default) that the model
 has (Cubism 2 ids mapped to Cubism 3 ids), keys at the model's own keyform values inside
@@ -276,8 +278,9 @@ def to_rig(
         return any(st.visible[i] and st.opacity[i] > HIDDEN_OPACITY and st.vertices[i] is not None
                    for states in states_of for st in states)
 
+    hidden = set(rep.dropped.get("hidden at rest", []))
     hidden_kept = {d.index for d in source.drawables
-                   if d.id in set(rep.dropped.get("hidden at rest", [])) and keepable(d)
+                   if d.id in hidden and keepable(d)
                    and (d.index in used_as_mask or shown_by_a_key(d.index))}
     # where a hidden layer's texture is drawn from: the state that shows it most (its rest
     # mesh may be collapsed to a point, a closed eye's is), else rest for a mask only
