@@ -181,7 +181,12 @@ def animate_to_bundle(input_path: str | Path, output: str | Path, checkpoint: st
 
 
 def preview_values(rig: Rig, frames_per_param: int = 24) -> list[dict[str, float]]:
-    """One loop per preview parameter the rig moves, one after another."""
+    """One loop per preview parameter the rig moves, one after another; then, for a rig
+    with hair sway, a head turn to the right held for 1.5 s and back, the hair following
+    its pendulum (``bunraku.animate.sway.pendulum_sway``, at the preview's 24 fps)."""
+    import numpy as np
+
+    from bunraku.animate.sway import PENDULUM_HZ, pendulum_sway
     from bunraku.render.loop import loop_values
 
     ids = {p.id for p in rig.parameters}
@@ -190,6 +195,19 @@ def preview_values(rig: Rig, frames_per_param: int = 24) -> list[dict[str, float
     for pid in PREVIEW_PARAMS:
         if pid in ids and pid in moved:
             out += loop_values(rig, pid, frames_per_param)
+    sway = tuple(p for p in PENDULUM_HZ if p in ids and p in moved)
+    if sway and "ParamAngleX" in ids:
+        turn = np.concatenate([np.linspace(0.0, 1.0, 4), np.ones(36), np.linspace(1.0, 0.0, 4), np.zeros(36)])
+        swing = pendulum_sway(turn, 24.0, sway)
+        base = {p.id: p.default for p in rig.parameters}
+        ax = rig.parameter("ParamAngleX")
+        for f, h in enumerate(turn):
+            v = {**base, "ParamAngleX": float(ax.default + h * (ax.max - ax.default))}
+            for pid in sway:
+                p = rig.parameter(pid)
+                x = float(swing[pid][f])
+                v[pid] = p.default + x * ((p.max - p.default) if x >= 0 else (p.default - p.min))
+            out.append(v)
     return out
 
 

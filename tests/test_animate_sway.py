@@ -59,3 +59,30 @@ def test_the_cubism_export_swings_the_hair_by_physics(made, tmp_path):
     assert model3["FileReferences"]["Physics"] == "me.physics3.json"
     rep = verify(made, (tmp_path / "me" / res.moc3).read_bytes(), n_random=20)
     assert max(rep.rest.max_px, rep.keys.max_px, rep.random.max_px) < 0.01
+
+
+def test_the_pendulum_swings_after_a_head_turn_and_settles():
+    """``pendulum_sway`` (the preview's and the viewer's hair physics): still until the
+    head moves; a turn at once swings each sway parameter nearly its whole range the other
+    way (measured 0.95 / 0.96 / 0.97) and it settles within 2 s (1.03 / 1.27 / 1.65 s)."""
+    from bunraku.animate.sway import PENDULUM_HZ, pendulum_sway
+
+    head = np.concatenate([np.zeros(5), np.ones(300)])
+    out = pendulum_sway(head, 60.0)
+    assert set(out) == set(PENDULUM_HZ)
+    for pid, v in out.items():
+        assert not v[:5].any()
+        after = np.abs(v[5:])
+        assert after.max() >= 0.8 and v[5 + int(np.argmax(after))] < 0, pid  # left behind: the other way
+        assert (np.nonzero(after > 0.05 * after.max())[0].max() + 1) / 60.0 <= 2.0, pid
+
+
+def test_the_preview_turns_the_head_and_the_hair_follows():
+    from bunraku.example import example_psd_path
+    from bunraku.pipeline import animate, prepare, preview_values
+
+    rig = animate(prepare(example_psd_path()))
+    vals = preview_values(rig)
+    turn = [v for v in vals if v["ParamAngleX"] > 0 and any(v[p] != 0 for p in ("ParamHairFront", "ParamHairBack"))]
+    assert len(turn) >= 30
+    assert vals[-1]["ParamAngleX"] == 0

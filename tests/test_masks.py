@@ -262,3 +262,11 @@ def test_a_psd_clipping_group_comes_back_as_a_clipped_layer(tmp_path):
     a = render(rig, size=64).astype(float)
     clipped, unclipped = psnr(a, render(made, size=64).astype(float), 255.0), psnr(a, render(loose, size=64), 255.0)
     assert clipped > unclipped + 5.0, (clipped, unclipped)
+
+
+def test_an_iris_with_no_eye_white_is_said_so():
+    from bunraku.animate.clipping import with_eye_masks
+
+    rig = Rig(Canvas(64, 64), [_square("iris", (40, 80, 200, 255), (20, 5, 20, 40), )], [], [], {})
+    out, notes = with_eye_masks(rig)
+    assert out.layers[0].masks == () and len(notes) == 1 and "no eye white" in notes[0]

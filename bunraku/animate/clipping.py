@@ -12,7 +12,8 @@ stack) brings no masks of its own, so they are made here:
   its total, so art drawn past the white (an iris over the lash line, a white that
   misses the iris) is left unclipped and the rest pose is unchanged;
 - layers that already have masks, and rigs whose input brought masks, are left as they
-  are.
+  are; an iris with no eye white on its side is left unclipped, and a note says so (its
+  blink is then the model's, ``bunraku.animate.closure``).
 
 The mouth's interior has one class (``mouth/inner``) and the taxonomy has no teeth or
 tongue, so there is nothing yet to clip to it.
@@ -65,6 +66,10 @@ def with_eye_masks(rig: Rig) -> tuple[Rig, list[str]]:
     for side in ("l", "r"):
         whites = [l for l in layers if l.cls == f"eyes/white_{side}"]
         if not whites:
+            irises = [l.name for l in layers if l.cls == f"eyes/iris_{side}"]
+            if irises:
+                notes.append(f"layer {irises[0]!r}: no eye white on that side to clip it to; the iris is "
+                             "not clipped and the blink is left to the model")
             continue
         for i, l in enumerate(layers):
             if l.cls != f"eyes/iris_{side}":

@@ -21,7 +21,7 @@ import numpy as np
 from bunraku.rig.model import Parameter, Rig, Track
 from bunraku.rig.parameters import STANDARD
 
-__all__ = ["SWAY", "SWAY_PARAMS", "with_hair_sway"]
+__all__ = ["PENDULUM_DAMPING", "PENDULUM_HZ", "SWAY", "SWAY_PARAMS", "pendulum_sway", "with_hair_sway"]
 
 #: Hair subclass -> the standard sway parameter that moves it.
 SWAY_PARAMS = {"hair/front": "ParamHairFront", "hair/side_l": "ParamHairSide", "hair/side_r": "ParamHairSide",
@@ -65,3 +65,35 @@ def with_hair_sway(rig: Rig, static: set[str] | None = None) -> Rig:
         return rig
     return dataclasses.replace(rig, parameters=list(rig.parameters) + list(added.values()),
                                tracks=list(rig.tracks) + tracks)
+
+
+#: The pendulum a sway parameter follows when nothing but the rig drives it (the preview
+#: loop; the viewer's hair physics runs the same one): frequency (Hz) per parameter and
+#: damping ratio. A runtime uses the export's physics3.json instead.
+PENDULUM_HZ = {"ParamHairFront": 1.6, "ParamHairSide": 1.3, "ParamHairBack": 1.0}
+PENDULUM_DAMPING = 0.25
+
+
+def pendulum_sway(head: np.ndarray, fps: float, params: tuple[str, ...] = tuple(PENDULUM_HZ),
+                  substeps: int = 10) -> dict[str, np.ndarray]:
+    """Sway values in [-1, 1] per frame for a head input ``head`` (frames,) in [-1, 1]
+    (ParamAngleX over its half range): each parameter a damped pendulum that the head's
+    change of speed kicks the other way, so a sudden turn swings the hair and it settles.
+    ``fps``: frames per second of ``head``. {parameter id: (frames,) float64}."""
+    head = np.asarray(head, np.float64)
+    dt = 1.0 / fps
+    rate = np.diff(head, prepend=head[:1]) / dt
+    kick = np.diff(rate, prepend=0.0)
+    out = {}
+    for pid in params:
+        w = 2.0 * np.pi * PENDULUM_HZ[pid]
+        x = v = 0.0
+        vals = np.empty(len(head))
+        for f in range(len(head)):
+            v -= kick[f]
+            for _ in range(substeps):
+                v += (-w * w * x - 2.0 * PENDULUM_DAMPING * w * v) * (dt / substeps)
+                x += v * (dt / substeps)
+            vals[f] = min(max(x, -1.0), 1.0)
+        out[pid] = vals
+    return out

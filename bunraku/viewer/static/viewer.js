@@ -389,9 +389,10 @@ const LOOK = [
 ];
 
 // Hair physics: each sway parameter a made rig has (bunraku.animate.sway) is a damped
-// pendulum, frequency in Hz, that the head's motion kicks the other way: turning the
-// head 30 degrees at once swings it about its whole range, and it settles in ~2 s (the
-// Cubism export's physics3.json does the same in the official framework).
+// pendulum, frequency in Hz, that the head's change of speed kicks the other way (the
+// same one as bunraku.animate.sway.pendulum_sway, which the preview loop runs): turning
+// the head 30 degrees at once swings it nearly its whole range and it settles in under
+// 2 s (the Cubism export's physics3.json does the like in the official framework).
 const SWAY = [["ParamHairFront", 1.6], ["ParamHairSide", 1.3], ["ParamHairBack", 1.0]];
 const SWAY_DAMPING = 0.25;
 // What moves the head, and how much of each parameter's half range counts.
@@ -429,7 +430,7 @@ class SwayPhysics {
     for (const [id, hz] of this.ids) {
       const w = 2 * Math.PI * hz;
       const st = this.state.get(id);
-      st.v -= w * kick;
+      st.v -= kick;
       for (let i = 0; i < n; i++) {
         st.v += (-w * w * st.x - 2 * SWAY_DAMPING * w * st.v) * ds;
         st.x += st.v * ds;
