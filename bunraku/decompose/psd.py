@@ -167,30 +167,32 @@ class _Walker:
             if layer.kind in _SKIPPED_KINDS:
                 self.notes.append(f"layer {where!r}: {layer.kind} layers are not supported; skipped")
                 continue
-            blend = _LAYER_BLENDS.get(layer.blend_mode)
-            if blend is None:
-                blend = "normal"
-                self.notes.append(f"layer {where!r}: blend mode {layer.blend_mode.name} is not "
-                                  "supported; composited as normal")
             for clip in layer.clip_layers:
                 self._merged.add(id(clip))
-            base = self._add(layer, where, groups, opacity, blend)
+            base = self._add(layer, where, groups, opacity, self._blend(layer, where))
             # a clipping group stays apart: each clipped layer becomes its own layer,
             # clipped to the base (Layer.masks), so an iris clipped to its eye white can
             # move and hide under the lids as in a Live2D rig
             for clip in layer.clip_layers:
                 cwhere = "/".join([*reversed(groups), clip.name])
-                if not clip.visible or clip.is_group() or clip.kind in _SKIPPED_KINDS:
+                if not clip.visible:
+                    continue
+                if clip.is_group() or clip.kind in _SKIPPED_KINDS:
+                    self.notes.append(f"layer {cwhere!r}: a clipped {clip.kind} layer is not supported; skipped")
                     continue
                 if base is None:
                     self.notes.append(f"layer {cwhere!r}: clipped to a layer with no visible pixels; dropped")
                     continue
-                cblend = _LAYER_BLENDS.get(clip.blend_mode)
-                if cblend is None:
-                    cblend = "normal"
-                    self.notes.append(f"layer {cwhere!r}: blend mode {clip.blend_mode.name} is not "
-                                      "supported; composited as normal")
-                self._add(clip, cwhere, groups, opacity * clip.opacity / 255.0, cblend, clipped_to=base)
+                self._add(clip, cwhere, groups, opacity * clip.opacity / 255.0, self._blend(clip, cwhere),
+                          clipped_to=base)
+
+    def _blend(self, layer, where: str) -> str:
+        """``layer``'s blend as a rig draws it; a mode no rig can draw is noted, normal."""
+        blend = _LAYER_BLENDS.get(layer.blend_mode)
+        if blend is None:
+            self.notes.append(f"layer {where!r}: blend mode {layer.blend_mode.name} is not "
+                              "supported; composited as normal")
+        return blend or "normal"
 
     def _add(self, layer, where: str, groups: list[str], opacity: float, blend: str,
              clipped_to: int | None = None) -> int | None:
