@@ -162,9 +162,16 @@ def test_masks_point_to_their_mask_layers_parts():
     np.testing.assert_array_equal(pup.opacities(), [1.0, 0.0, 1.0, 1.0])
 
 
-def test_a_rig_without_masks_writes_none(puppet):
-    assert all(p["masks"] == [] for p in puppet.parts)
+def test_a_rig_without_masks_writes_none(example, puppet):
+    # the example clips its two irises to their whites; every other part is unmasked
+    masked = {l.name for l in example.layers if l.masks}
+    assert sorted(masked) == ["Iris L", "Iris R"]
+    assert all((p["masks"] != []) == (p["name"] in masked) for p in puppet.parts)
     assert {p["mask_threshold"] for p in puppet.parts} == {0.5}
+    import dataclasses
+
+    bare = dataclasses.replace(example, layers=[dataclasses.replace(l, masks=()) for l in example.layers])
+    assert all(p["masks"] == [] for p in read_inp(inp_bytes(bare, "bare")).parts)
 
 
 def test_reader_refuses_broken_masks():
