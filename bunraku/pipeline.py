@@ -202,11 +202,8 @@ def preview_values(rig: Rig, frames_per_param: int = 24) -> list[dict[str, float
         base = {p.id: p.default for p in rig.parameters}
         ax = rig.parameter("ParamAngleX")
         for f, h in enumerate(turn):
-            v = {**base, "ParamAngleX": float(ax.default + h * (ax.max - ax.default))}
-            for pid in sway:
-                p = rig.parameter(pid)
-                x = float(swing[pid][f])
-                v[pid] = p.default + x * ((p.max - p.default) if x >= 0 else (p.default - p.min))
+            v = {**base, "ParamAngleX": float(ax.towards(h))}
+            v.update({pid: float(rig.parameter(pid).towards(swing[pid][f])) for pid in sway})
             out.append(v)
     return out
 

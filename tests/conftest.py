@@ -33,3 +33,22 @@ def samples_dir() -> Path:
     if not SAMPLES.is_dir():
         pytest.skip(f"{SAMPLES} is absent: Cubism 3+ sample models are needed for this test")
     return SAMPLES
+
+
+@pytest.fixture
+def bundle_variant(tmp_path):
+    """``make(src, name, edit)``: a copy of bundle ``src`` at ``tmp_path / name`` whose
+    rig.json went through ``edit(doc)`` (a function changing the parsed document in place);
+    returns the copy's path. For the reader's version and schema cases."""
+    import json
+    import shutil
+
+    def make(src: Path, name: str, edit) -> Path:
+        dst = tmp_path / name
+        shutil.copytree(src, dst)
+        doc = json.loads((dst / "rig.json").read_text())
+        edit(doc)
+        (dst / "rig.json").write_text(json.dumps(doc))
+        return dst
+
+    return make

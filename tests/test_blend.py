@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -54,7 +53,7 @@ def test_the_renderers_agree_and_each_mode_draws_its_equation():
     assert out[35, 15, 3] == 255 and out[47, 15, 3] == 0 and normal[47, 15, 3] == 255
 
 
-def test_the_bundle_keeps_blend_and_reads_version_1(tmp_path):
+def test_the_bundle_keeps_blend_and_reads_version_1(tmp_path, bundle_variant):
     rig = _rig()
     save(rig, tmp_path / "b.bunraku")
     assert [l.blend for l in load(tmp_path / "b.bunraku").layers] == ["normal", "multiply", "additive"]
@@ -62,12 +61,7 @@ def test_the_bundle_keeps_blend_and_reads_version_1(tmp_path):
     assert doc["asset"]["version"] == 3 and [d["blend"] for d in doc["layers"]] == ["normal", "multiply", "additive"]
 
     def variant(name, edit):
-        dst = tmp_path / name
-        shutil.copytree(tmp_path / "b.bunraku", dst)
-        d = json.loads((dst / "rig.json").read_text())
-        edit(d)
-        (dst / "rig.json").write_text(json.dumps(d))
-        return dst
+        return bundle_variant(tmp_path / "b.bunraku", name, edit)
 
     def as_v1(d):  # what the importer wrote before version 2
         d["asset"]["version"] = 1

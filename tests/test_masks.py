@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -68,7 +67,7 @@ def test_validation_names_the_bad_mask():
     assert kept[0].masks == () and kept[1].masks == () and not kept[1].mask_inverted
 
 
-def test_the_bundle_keeps_masks_and_reads_version_2(tmp_path):
+def test_the_bundle_keeps_masks_and_reads_version_2(tmp_path, bundle_variant):
     save(_rig(), tmp_path / "b.bunraku")
     back = load(tmp_path / "b.bunraku")
     assert [(l.masks, l.mask_inverted) for l in back.layers] == [
@@ -77,12 +76,7 @@ def test_the_bundle_keeps_masks_and_reads_version_2(tmp_path):
     assert doc["asset"]["version"] == 3
 
     def variant(name, edit):
-        dst = tmp_path / name
-        shutil.copytree(tmp_path / "b.bunraku", dst)
-        d = json.loads((dst / "rig.json").read_text())
-        edit(d)
-        (dst / "rig.json").write_text(json.dumps(d))
-        return dst
+        return bundle_variant(tmp_path / "b.bunraku", name, edit)
 
     def as_v2(d):
         d["asset"]["version"] = 2

@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
-from bunraku.rig.model import Layer, Rig
+from bunraku.rig.model import Layer, Rig, rest_uncovered
 
 __all__ = ["MAX_LOST", "lost_fraction", "with_eye_masks"]
 
@@ -33,26 +31,11 @@ __all__ = ["MAX_LOST", "lost_fraction", "with_eye_masks"]
 MAX_LOST = 0.03
 
 
-def _alpha_on(layer: Layer, box: tuple[int, int, int, int]) -> np.ndarray:
-    """``layer``'s rest alpha in [0, 1] (float32) on the canvas-pixel window ``box``."""
-    x, y, w, h = box
-    out = np.zeros((h, w), np.float32)
-    lx, ly, lw, lh = layer.box
-    x0, y0, x1, y1 = max(x, lx), max(y, ly), min(x + w, lx + lw), min(y + h, ly + lh)
-    if x1 > x0 and y1 > y0:
-        out[y0 - y:y1 - y, x0 - x:x1 - x] = layer.texture[y0 - ly:y1 - ly, x0 - lx:x1 - lx, 3] / 255.0
-    return out
-
-
 def lost_fraction(iris: Layer, whites: list[Layer]) -> float:
     """The fraction of ``iris``'s rest alpha outside the union of ``whites``' rest alpha."""
-    cover = np.zeros(iris.texture.shape[:2], np.float32)
-    for w in whites:
-        a = _alpha_on(w, iris.box)
-        cover = cover + a - cover * a
     alpha = iris.texture[..., 3] / 255.0
     total = float(alpha.sum())
-    return float((alpha * (1.0 - cover)).sum() / total) if total > 0 else 0.0
+    return float((alpha * rest_uncovered(whites, iris.box)).sum() / total) if total > 0 else 0.0
 
 
 def with_eye_masks(rig: Rig) -> tuple[Rig, list[str]]:

@@ -17,7 +17,7 @@ inverted, its mask elsewhere in the stack, a mask layer translucent or at opacit
 would hide the group) has its mask baked into its alpha at rest: the union
 1 - Π(1 - αᵢ) of the mask layers' texture alpha at their boxes (where a layer's texture
 lies at rest), or its complement, texels outside it zeroed; ``psd_notes`` says which.
-``load_psd`` merges a clipping group into its base, so those layers re-import as one.
+``load_psd`` reads a clipping group back as its base and layers clipped to it.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from bunraku.errors import UserError
 from bunraku.export.checks import canvas_size, require_boxes, require_layers, require_text
 from bunraku.fsio import check_output, write_file
 from bunraku.images import MAX_PIXELS
-from bunraku.rig.model import Rig
+from bunraku.rig.model import Rig, rest_uncovered
 
 #: PSD's largest document side (PSB, which goes further, is not what we write).
 MAX_PSD_SIDE = 30000
@@ -118,26 +118,12 @@ def _psd_opacity(opacity: float) -> int:
     return int(round(255 * opacity))
 
 
-def _alpha_at(layer, box: tuple[int, int, int, int]) -> np.ndarray:
-    """``layer``'s texture alpha in [0, 1] over canvas rectangle ``box``, as it lies at rest
-    (its texture at its own box; 0 outside it)."""
-    x, y, w, h = box
-    mx, my, mw, mh = layer.box
-    out = np.zeros((h, w), np.float64)
-    x0, y0, x1, y1 = max(x, mx), max(y, my), min(x + w, mx + mw), min(y + h, my + mh)
-    if x1 > x0 and y1 > y0:
-        out[y0 - y : y1 - y, x0 - x : x1 - x] = layer.texture[y0 - my : y1 - my, x0 - mx : x1 - mx, 3] / 255.0
-    return out
-
-
 def bake_masks(rig: Rig, i: int) -> np.ndarray:
     """Layer ``i``'s texture with its masks applied at rest: alpha times the union
     1 - Π(1 - αᵢ) of its mask layers' alpha (its complement when inverted), every channel
     of a texel left at alpha 0 zeroed. Straight alpha, like ``Layer.texture``."""
     l = rig.layers[i]
-    outside = np.ones(l.texture.shape[:2], np.float64)
-    for m in l.masks:
-        outside *= 1.0 - _alpha_at(rig.layer(m), l.box)
+    outside = rest_uncovered([rig.layer(m) for m in l.masks], l.box)
     keep = outside if l.mask_inverted else 1.0 - outside
     out = l.texture.copy()
     out[..., 3] = np.round(l.texture[..., 3] * keep).astype(np.uint8)
@@ -163,7 +149,7 @@ def build_psd(rig: Rig) -> PSDImage:
     flags = clipping_flags(rig)
     open_groups: list[tuple[str, Group]] = []
     for i, l in enumerate(rig.layers):
-        names = [n for n in l.part.split("/") if n]
+        names = _group_path(l.part)
         keep = 0
         while keep < min(len(names), len(open_groups)) and open_groups[keep][0] == names[keep]:
             keep += 1

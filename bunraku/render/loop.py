@@ -36,9 +36,7 @@ def loop_values(rig: Rig, param: str, frames: int = 24, base: dict[str, float] |
     p = rig.parameter(param)
     out = []
     for k in range(frames):
-        s = math.sin(2.0 * math.pi * k / frames)
-        v = p.default + s * ((p.max - p.default) if s >= 0 else (p.default - p.min))
-        out.append({**values, param: float(v)})
+        out.append({**values, param: float(p.towards(math.sin(2.0 * math.pi * k / frames)))})
     return out
 
 

@@ -147,6 +147,12 @@ class Parameter:
         [min, max] (the paper's q̄). Needs ``max > min``."""
         return 2.0 * (value - self.min) / (self.max - self.min) - 1.0
 
+    def towards(self, a: float) -> float:
+        """The value a fraction ``a`` in [-1, 1] of the way from the default to the
+        maximum (``a > 0``) or to the minimum (``a < 0``): each side scaled on its own, so
+        an asymmetric range reaches both ends."""
+        return self.default + a * ((self.max - self.default) if a >= 0 else (self.default - self.min))
+
 
 @dataclass
 class Track:
@@ -218,6 +224,21 @@ class Rig:
 
 class RigError(ValueError):
     """A Rig that breaks an invariant; the message names the field."""
+
+
+def rest_uncovered(layers: list[Layer], box: tuple[int, int, int, int]) -> np.ndarray:
+    """(h, w) float64 over the canvas-pixel rectangle ``box`` = (x, y, w, h): the part of
+    each pixel that ``layers`` leave uncovered at rest, Π(1 - αᵢ), each αᵢ a layer's
+    texture alpha in [0, 1] where it lies at rest (its texture at its own ``box``, 0
+    outside it). ``1 -`` it is their union, what they clip to (``Layer.masks``)."""
+    x, y, w, h = box
+    out = np.ones((h, w), np.float64)
+    for layer in layers:
+        lx, ly, lw, lh = layer.box
+        x0, y0, x1, y1 = max(x, lx), max(y, ly), min(x + w, lx + lw), min(y + h, ly + lh)
+        if x1 > x0 and y1 > y0:
+            out[y0 - y:y1 - y, x0 - x:x1 - x] *= 1.0 - layer.texture[y0 - ly:y1 - ly, x0 - lx:x1 - lx, 3] / 255.0
+    return out
 
 
 def prune_masks(layers: list[Layer]) -> list[Layer]:
