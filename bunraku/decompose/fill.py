@@ -13,6 +13,14 @@ import cv2
 import numpy as np
 
 
+def _half_sum(a: np.ndarray) -> np.ndarray:
+    """Sums of ``a``'s 2x2 blocks, an odd size zero-padded by one."""
+    h, w = a.shape[:2]
+    if h & 1 or w & 1:
+        a = np.pad(a, ((0, h & 1), (0, w & 1)) + ((0, 0),) * (a.ndim - 2))
+    return (a[0::2, 0::2] + a[1::2, 0::2]) + (a[0::2, 1::2] + a[1::2, 1::2])
+
+
 def pull_push(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     """``values`` (H, W, C) float; ``known`` (H, W) bool or weights in [0, 1]. Returns the
     same array with unknown pixels filled from the known ones (known pixels unchanged).
@@ -21,31 +29,27 @@ def pull_push(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     w = np.asarray(known, np.float64)
     if not (w > 0).any():
         return np.zeros_like(v)
-    levels = []
-    cw, cv = w, v * w[..., None]
-    while True:
-        levels.append((cw, cv))
-        h, wd = cw.shape
-        if h == 1 and wd == 1:
-            break
-        ph, pw = h + (h & 1), wd + (wd & 1)
-        cw = np.pad(cw, ((0, ph - h), (0, pw - wd)))
-        cv = np.pad(cv, ((0, ph - h), (0, pw - wd), (0, 0)))
-        cw = cw.reshape(ph // 2, 2, pw // 2, 2).sum(axis=(1, 3))
-        cv = cv.reshape(ph // 2, 2, pw // 2, 2, -1).sum(axis=(1, 3))
+    levels = [(w, v * w[..., None])]
+    while levels[-1][0].shape != (1, 1):
+        cw, cv = levels[-1]
+        levels.append((_half_sum(cw), _half_sum(cv)))
     cw, cv = levels[-1]
     filled = cv / np.maximum(cw, 1e-12)[..., None]
-    for lw, lv in reversed(levels[:-1]):
+    for i in range(len(levels) - 2, -1, -1):
+        lw, lv = levels[i]
         h, wd = lw.shape
         ch, cw_ = filled.shape[:2]
         # cv2's half-pixel centres put each coarse cell's value at its 2x2 block's centre
         up = cv2.resize(filled, (2 * cw_, 2 * ch), interpolation=cv2.INTER_LINEAR)
         up = up.reshape(2 * ch, 2 * cw_, -1)[:h, :wd]
-        # Partly known coarse cells blend their own average with the coarser estimate.
-        a = np.clip(lw, 0.0, 1.0)[..., None]
-        own = lv / np.maximum(lw, 1e-12)[..., None]
-        filled = a * own + (1.0 - a) * up
-    out = filled
-    exact = w >= 1.0
-    out[exact] = v[exact]
-    return out
+        # Partly known cells blend their own average with the coarser estimate; a cell
+        # with weight >= 1 is its own average, one with none the estimate.
+        if ((lw > 0) & (lw < 1)).any():
+            a = np.clip(lw, 0.0, 1.0)[..., None]
+            filled = a * (lv / np.maximum(lw, 1e-12)[..., None]) + (1.0 - a) * up
+        elif i:
+            filled = np.where(lw[..., None] > 0, lv / np.maximum(lw, 1e-12)[..., None], up)
+        else:  # the known pixels are their values (below)
+            filled = np.ascontiguousarray(up)
+    np.copyto(filled, v, where=(w >= 1.0)[..., None])
+    return filled

@@ -75,27 +75,41 @@ def gate(image: np.ndarray) -> GateResult:
         return GateResult(alpha, rgb.copy(), None, [
             "the background is neither one colour nor a smooth gradient: it is kept as part of the character"])
     rgbf = rgb.astype(np.float64)  # once: at the pixel limit each copy is 400 MB
-    dist = np.linalg.norm(rgbf - b, axis=-1)
-    near = (dist <= BG_DISTANCE).astype(np.uint8)
+    near = (_distance(rgb, rgbf, b) <= BG_DISTANCE).astype(np.uint8)
     _, labels = cv2.connectedComponents(near, connectivity=4)
     edge_labels = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
     bg = np.isin(labels, edge_labels[edge_labels > 0]) & (near > 0)
     if bg.all():
         return GateResult(np.zeros_like(alpha), rgb.copy(), None,
                           ["the image is a single colour: no character found"])
-    found = _backdrop(rgbf, bg, b)
+    found = _backdrop(rgbf, bg, b, rgb)
     if found is None:
-        return _split(rgb, bg, b)
+        return _split(rgb, bg, b, rgbf=rgbf)
     sheet, hull = found
     # completed apart, so the table's colour never bleeds into the sheet under the figure
     fill = np.where(hull[..., None], pull_push(rgbf, sheet), pull_push(rgbf, bg))
     bg = bg | sheet
     fill[bg] = rgbf[bg]
-    g = _split(rgb, bg, fill, fill)
+    g = _split(rgb, bg, fill, fill, rgbf)
     g.notes.append(f"a flat backdrop behind the character ({sheet.mean():.0%} of the image, "
                    "colour #" + "".join(f"{int(c):02x}" for c in np.median(rgb[sheet], 0))
                    + ") is kept static with the background")
     return g
+
+
+def _distance(rgb: np.ndarray, rgbf: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(H, W) float64: ``np.linalg.norm(rgbf - b, axis=-1)``, ``rgbf`` the float64 copy of
+    ``rgb`` (H, W, 3) uint8. For one colour ``b`` (3,), from a table of the 256 squared
+    differences a channel: the same sums in the same order, without the (H, W, 3)
+    temporaries."""
+    if b.ndim != 1:
+        return np.linalg.norm(rgbf - b, axis=-1)
+    levels = np.arange(256, dtype=np.float64)
+    sq = [(levels - b[k]) ** 2 for k in range(3)]
+    total = sq[0][rgb[..., 0]]
+    total += sq[1][rgb[..., 1]]
+    total += sq[2][rgb[..., 2]]
+    return np.sqrt(total, out=total)
 
 
 def _background_model(rgb: np.ndarray) -> np.ndarray | None:
@@ -128,20 +142,22 @@ def _background_model(rgb: np.ndarray) -> np.ndarray | None:
     return c[0] + c[1] * u + c[2] * v + c[3] * u * u + c[4] * u * v + c[5] * v * v
 
 
-def _backdrop(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def _backdrop(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray,
+              rgb8: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
     """A flat-coloured backdrop (a sheet of paper, a card, a panel) inside what the
     background ``bg`` leaves: (H, W) bool its visible pixels, with the anti-aliased seam
     between it and the background (colours on the line from B to its colour S), and
     (H, W) bool its convex hull (where it lies, seen or hidden); None when there is
-    none. ``rgb`` (H, W, 3) float64 on the 0-255 scale; ``b`` the background colour, (3,)
-    or (H, W, 3)."""
+    none. ``rgb`` (H, W, 3) float64 on the 0-255 scale (``rgb8``: the same as uint8, if
+    at hand); ``b`` the background colour, (3,) or (H, W, 3)."""
     rest = (~bg).astype(np.uint8)
     depth = cv2.distanceTransform(rest, cv2.DIST_L2, 5)
     rim = (depth >= RIM_PX[0]) & (depth < RIM_PX[1])
     if rim.sum() < 16:
         return None
     s = np.median(rgb[rim], axis=0)
-    near = (np.linalg.norm(rgb - s, axis=-1) <= BG_DISTANCE) & (rest > 0)
+    dist = np.linalg.norm(rgb - s, axis=-1) if rgb8 is None else _distance(rgb8, rgb, s)
+    near = (dist <= BG_DISTANCE) & (rest > 0)
     if (near[rim]).mean() < UNIFORM_BORDER:
         return None
     _, labels = cv2.connectedComponents(near.astype(np.uint8), connectivity=4)
@@ -183,22 +199,25 @@ def _on_segment(c: np.ndarray, b: np.ndarray, s: np.ndarray, where: np.ndarray) 
     return out
 
 
-def _split(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray, fill: np.ndarray | None = None) -> GateResult:
+def _split(rgb: np.ndarray, bg: np.ndarray, b: np.ndarray, fill: np.ndarray | None = None,
+           rgbf: np.ndarray | None = None) -> GateResult:
     """The character is everything but ``bg``; its 2-px rim gets a soft alpha from its
     colour distance to the background colour ``b`` ((3,) or (H, W, 3)) and is unmixed
     from it. ``fill``: (H, W, 3) the background's colour everywhere, hidden pixels
-    completed (default: the pull-push fill of ``bg``)."""
+    completed (default: the pull-push fill of ``bg``); ``rgbf``: ``rgb`` as float64, if
+    at hand."""
     alpha = (~bg).astype(np.float64)
-    colour = rgb.astype(np.float64)
     if fill is None:  # before the rim is unmixed: the fill reads the image as it is
-        fill = pull_push(colour, bg)
+        fill = pull_push(rgb.astype(np.float64) if rgbf is None else rgbf, bg)
     ring = cv2.dilate(bg.astype(np.uint8), np.ones((2 * EDGE_PX + 1,) * 2, np.uint8)) > 0
     rim = ring & ~bg
     b_rim = b if b.ndim == 1 else b[rim]
-    a = np.clip(np.linalg.norm(colour[rim] - b_rim, axis=-1) / EDGE_DISTANCE, 1.0 / 255.0, 1.0)
+    c_rim = rgb[rim].astype(np.float64)
+    a = np.clip(np.linalg.norm(c_rim - b_rim, axis=-1) / EDGE_DISTANCE, 1.0 / 255.0, 1.0)
     alpha[rim] = a
-    colour[rim] = np.clip(b_rim + (colour[rim] - b_rim) / a[:, None], 0, 255)
+    colour = rgb.copy()  # unchanged but on the rim
+    colour[rim] = np.round(np.clip(b_rim + (c_rim - b_rim) / a[:, None], 0, 255)).astype(np.uint8)
     background = np.empty(rgb.shape[:2] + (4,), np.uint8)
     background[..., :3] = np.round(fill).clip(0, 255)
     background[..., 3] = 255
-    return GateResult(alpha, np.round(colour).astype(np.uint8), background)
+    return GateResult(alpha, colour, background)
