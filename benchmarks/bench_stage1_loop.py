@@ -44,34 +44,17 @@ from PIL import Image
 
 from bunraku.animate.checkpoint import load as load_checkpoint
 from bunraku.animate.infer import animate_rig
+from bunraku.bench.run import SIZE, WHITE, frame_scores, loop_frames, loop_params
 from bunraku.decompose import write_stack
 from bunraku.decompose.flat import decompose_image, make_decomposer
 from bunraku.decompose.learned import LearnedDecomposer
 from bunraku.pipeline import PREVIEW_PARAMS, animate_to_bundle, rig_from_stack
-from bunraku.render import loop_values, render, render_frames
-from bunraku.render.compare import psnr, ssim
+from bunraku.render import render
 from bunraku.train.stage1.corpus import HELD_OUT_GROUPS, gt_stack, import_samples
 
 REPO = Path(__file__).resolve().parents[1]
-
-SIZE = 512
-WHITE = (255, 255, 255)
-
-
-def loop_frames(rig, params: list[str], frames: int) -> list[np.ndarray]:
-    """RGB frames (over white) of each parameter's loop, one after another."""
-    values = [v for p in params for v in loop_values(rig, p, frames)]
-    return [f[..., :3] for f in render_frames(rig, values, SIZE, background=WHITE)]
-
-
-def frame_scores(pred: list[np.ndarray], true: list[np.ndarray], frames: int) -> dict:
-    """PSNR / SSIM at rest (frame 0 of the first loop) and over the animated frames (those
-    whose loop phase is away from rest): PSNR of their pooled squared error, mean SSIM."""
-    moving = [i for i in range(len(true)) if abs(np.sin(2.0 * np.pi * (i % frames) / frames)) > 0.01]
-    pooled = np.stack([pred[i] for i in moving]).astype(np.float64)
-    return {"rest_psnr": psnr(pred[0], true[0], 255.0), "rest_ssim": ssim(pred[0], true[0]),
-            "anim_psnr": psnr(pooled, np.stack([true[i] for i in moving]), 255.0),
-            "anim_ssim": float(np.mean([ssim(pred[i], true[i]) for i in moving]))}
+# SIZE, WHITE, loop_frames, frame_scores, loop_params: the library's (``bunraku bench``
+# plays the same loops and scores them the same way)
 
 
 def main() -> int:
@@ -106,9 +89,7 @@ def main() -> int:
         for n, st in stacks.items():
             base, static, _ = rig_from_stack(st)
             rigs_by[n] = animate_rig(base, ckpt, static)
-        ids = {p.id for p in true_rig.parameters}
-        params = [p for p in PREVIEW_PARAMS if p in ids and all(
-            p in {q.id for q in r.parameters} for r in rigs_by.values())]
+        params = loop_params(true_rig, list(rigs_by.values()), PREVIEW_PARAMS)
         truth = loop_frames(true_rig, params, args.frames)
         case = {"rig": f"{cr.folder}/{cr.name}", "stage2_trained_on_it": cr.original and cr.group not in unseen,
                 "original": cr.original,

@@ -13,6 +13,7 @@ BASE = {"errors", "fsio", "geometry", "images", "__init__"}
 # unit -> the units (besides BASE and itself) it may import; lower layers first.
 ALLOWED: dict[str, set[str]] = {
     "errors": set(), "fsio": {"errors"}, "geometry": set(), "images": {"errors"}, "__init__": set(),
+    "threads": set(),
     "rig": set(),
     "mesh": {"rig"},
     "cubism": set(),
@@ -29,8 +30,9 @@ ALLOWED: dict[str, set[str]] = {
     "train": {"rig", "mesh", "render", "cubism", "decompose", "animate", "export", "corpus", "bench", "recognize"},
     "pipeline": {"rig", "mesh", "render", "cubism", "decompose", "animate", "export", "corpus", "recognize"},
     "cli": {"rig", "mesh", "render", "cubism", "decompose", "animate", "export", "edit", "viewer",
-            "corpus", "bench", "train", "pipeline", "recognize"},
+            "corpus", "bench", "train", "pipeline", "recognize", "livebench", "threads"},
     "demo": {"rig", "render", "example", "pipeline"},
+    "livebench": {"rig", "mesh", "render", "decompose", "animate", "corpus", "bench", "train", "pipeline", "recognize"},
     "testing": {"rig"},
     "__main__": {"cli"},
 }

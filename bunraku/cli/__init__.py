@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from bunraku import __version__
+from bunraku import __version__, threads
 from bunraku.errors import OutputExistsError, UserError
 
 COMMAND_MODULES = [  # the order of `bunraku --help`: the main job first
@@ -25,6 +25,7 @@ COMMAND_MODULES = [  # the order of `bunraku --help`: the main job first
     "bunraku.cli.rig",  # info, pose
     "bunraku.cli.corpus",  # import, corpus fetch / pack
     "bunraku.cli.train",  # train, eval
+    "bunraku.cli.bench",
 ]
 
 
@@ -44,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        if argv is None:  # this process's own command line, not a caller's: its thread policy
+            threads.configure()
         return int(args.func(args) or 0)
     except UserError as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
