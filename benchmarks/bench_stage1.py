@@ -4,7 +4,8 @@
 
 Decomposers: (a) the trivial single-layer stack, (b) the learned segmentation without
 completion, (c) with the classical completion (convex hull, pull-push), (d) with the
-learned completion network (the default decomposer). Inputs: each held-out rig
+learned completion network (the default decomposer), (e) the same with its eyes rebuilt
+from their pixels, as ``bunraku rig`` runs it (``bunraku.decompose.eyes``). Inputs: each held-out rig
 (``corpus.HELD_OUT_GROUPS``, never trained on, and the third-party samples, never
 trained on) rendered at 512 px over white at the rest pose and random poses; ground
 truth: its drawables merged by part, one layer per draw-order run, at that pose
@@ -49,6 +50,19 @@ def bin_of(m: int) -> str:
     return "10-20" if m < 20 else ("20-35" if m < 35 else "35+")
 
 
+class _EyesRebuilt:
+    """A decomposer's stack with its eyes rebuilt from their pixels, as
+    ``decompose_image`` does after any decomposer (``bunraku.decompose.eyes``)."""
+
+    def __init__(self, inner):
+        self.inner, self.name = inner, inner.name
+
+    def decompose(self, image):
+        from bunraku.decompose.eyes import assemble_eyes
+
+        return assemble_eyes(self.inner.decompose(image))[0]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=Path, default=REPO.parent / "shared/data/live2d-samples/cubism3")
@@ -83,6 +97,7 @@ def main() -> int:
         "learned, classical completion": LearnedDecomposer.load(args.weights, completion_path=False),
         "learned (with completion)": LearnedDecomposer.load(args.weights, completion_path=args.completion),
     }
+    methods["learned, eyes rebuilt (what bunraku rig runs)"] = _EyesRebuilt(methods["learned (with completion)"])
     scores: dict[str, list] = {m: [] for m in methods}
     cases = []
     sheet = []

@@ -42,6 +42,8 @@ class Prepared:
     static: set[str] = field(default_factory=set)
     notes: list[str] = field(default_factory=list)
     own_mesh: bool = False
+    #: the layers are Stage 1's (``LayerStack.decomposed``), not drawn apart by an artist
+    stage1: bool = False
 
 
 def _is_bundle(p: Path) -> bool:
@@ -112,7 +114,7 @@ def prepare(path: str | Path, keep_mesh: bool = False) -> Prepared:
 
         stack = decompose_image(p)
     rig, static, notes = rig_from_stack(stack)
-    return Prepared(rig, static, notes)
+    return Prepared(rig, static, notes, stage1=stack.decomposed)
 
 
 def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool = False,
@@ -125,7 +127,8 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
     blink to the checkpoint. ``sway``: hair layers get ParamHairFront/Side/Back tracks for
     a runtime's physics (``bunraku.animate.sway``). Gaze, brows, breath and body lean are
     built from the layers' classes (``bunraku.animate.structural``) where the rig has no
-    tracks for them. ``timings`` (if given) receives seconds per phase."""
+    tracks for them. On Stage 1 layers the face's features follow the face skin on head
+    turns (``bunraku.animate.follow``). ``timings`` (if given) receives seconds per phase."""
     if blink not in BLINKS:
         raise UserError(f"--blink {blink}: one of {', '.join(BLINKS)}")
     from bunraku.animate.checkpoint import load as load_ckpt
@@ -136,14 +139,14 @@ def animate(prepared: Prepared, checkpoint: str | Path | None = None, bf16: bool
     t0 = time.perf_counter()
     labelled, _ = label_rig(prepared.rig, labels, skip=prepared.static)
     if not prepared.own_mesh:
-        from bunraku.animate.clipping import with_eye_masks
+        from bunraku.animate.clipping import with_made_masks
 
-        labelled, clip_notes = with_eye_masks(labelled)
+        labelled, clip_notes = with_made_masks(labelled)
         prepared.notes.extend(clip_notes)
     t1 = time.perf_counter()
     inner: dict = {"labels": t1 - t0}
     rig = animate_rig(labelled, ckpt, prepared.static, keep_tracks=prepared.own_mesh, bf16=bf16,
-                      timings=inner, eye_closure=blink == "geometric")
+                      timings=inner, eye_closure=blink == "geometric", follow_face=prepared.stage1)
     if sway:
         from bunraku.animate.sway import with_hair_sway
 

@@ -264,3 +264,29 @@ def test_an_iris_with_no_eye_white_is_said_so():
     rig = Rig(Canvas(64, 64), [_square("iris", (40, 80, 200, 255), (20, 5, 20, 40), )], [], [], {})
     out, notes = with_eye_masks(rig)
     assert out.layers[0].masks == () and len(notes) == 1 and "no eye white" in notes[0]
+
+
+def test_teeth_and_tongue_clip_to_the_mouth_interior():
+    from bunraku.animate.clipping import with_made_masks, with_mouth_masks
+
+    inner = dataclasses.replace(_square("inner", (120, 30, 40, 255), (10, 10, 30, 16)), name="mouth interior",
+                                cls="mouth/inner")
+    teeth = dataclasses.replace(_square("teeth", (250, 250, 250, 255), (12, 10, 26, 5)), name="teeth",
+                                cls="mouth/inner")
+    tongue = dataclasses.replace(_square("tongue", (230, 90, 110, 255), (16, 16, 20, 8)), name="tongue",
+                                 cls="mouth/inner")
+    rig = Rig(Canvas(64, 64), [inner, teeth, tongue], [], [], {})
+    out, notes = with_mouth_masks(rig)
+    assert [l.masks for l in out.layers] == [(), ("inner",), ("inner",)]
+    assert notes == []
+    # a tongue hanging out of the mouth is left alone, and said so
+    out_tongue = dataclasses.replace(tongue, box=(16, 22, 20, 30), texture=np.full((30, 20, 4), 200, np.uint8))
+    out, notes = with_mouth_masks(dataclasses.replace(rig, layers=[inner, teeth, out_tongue]))
+    assert [l.masks for l in out.layers] == [(), ("inner",), ()]
+    assert len(notes) == 1 and "outside the mouth's interior" in notes[0]
+    # both kinds at once; a rig that brought masks keeps its own
+    white = dataclasses.replace(_square("white", (255, 255, 255, 255), (40, 10, 20, 12)), cls="eyes/white_l")
+    iris = dataclasses.replace(_square("iris", (40, 80, 200, 255), (45, 12, 8, 8)), cls="eyes/iris_l")
+    both, notes = with_made_masks(Rig(Canvas(64, 64), [inner, teeth, tongue, white, iris], [], [], {}))
+    assert [l.masks for l in both.layers] == [(), ("inner",), ("inner",), (), ("white",)]
+    assert with_made_masks(both) == (both, [])

@@ -15,8 +15,10 @@ stack) brings no masks of its own, so they are made here:
   are; an iris with no eye white on its side is left unclipped, and a note says so (its
   blink is then the model's, ``bunraku.animate.closure``).
 
-The mouth's interior has one class (``mouth/inner``) and the taxonomy has no teeth or
-tongue, so there is nothing yet to clip to it.
+The mouth's interior, teeth and tongue share one class (``mouth/inner``): where a rig
+has several such layers, the largest (the interior, by rest alpha) is the mask and the
+others (teeth, tongue) are clipped to it on the same terms (``with_mouth_masks``), so
+that a closing mouth hides them with the interior. ``with_made_masks`` does both.
 """
 
 from __future__ import annotations
@@ -25,17 +27,17 @@ import dataclasses
 
 from bunraku.rig.model import Layer, Rig, rest_uncovered
 
-__all__ = ["MAX_LOST", "lost_fraction", "with_eye_masks"]
+__all__ = ["MAX_LOST", "lost_fraction", "with_eye_masks", "with_made_masks", "with_mouth_masks"]
 
 #: At most this fraction of an iris layer's rest alpha may fall outside its eye's whites.
 MAX_LOST = 0.03
 
 
-def lost_fraction(iris: Layer, whites: list[Layer]) -> float:
-    """The fraction of ``iris``'s rest alpha outside the union of ``whites``' rest alpha."""
-    alpha = iris.texture[..., 3] / 255.0
+def lost_fraction(layer: Layer, masks: list[Layer]) -> float:
+    """The fraction of ``layer``'s rest alpha outside the union of ``masks``' rest alpha."""
+    alpha = layer.texture[..., 3] / 255.0
     total = float(alpha.sum())
-    return float((alpha * rest_uncovered(whites, iris.box)).sum() / total) if total > 0 else 0.0
+    return float((alpha * rest_uncovered(masks, layer.box)).sum() / total) if total > 0 else 0.0
 
 
 def with_eye_masks(rig: Rig) -> tuple[Rig, list[str]]:
@@ -63,3 +65,38 @@ def with_eye_masks(rig: Rig) -> tuple[Rig, list[str]]:
                 continue
             layers[i] = dataclasses.replace(l, masks=tuple(w.id for w in whites))
     return dataclasses.replace(rig, layers=layers), notes
+
+
+def with_mouth_masks(rig: Rig) -> tuple[Rig, list[str]]:
+    """``rig`` with its smaller ``mouth/inner`` layers (teeth, tongue) clipped to the
+    largest one (the interior; see the module docstring), and one note per layer left
+    unclipped because the clip would cut its rest art. A rig that has any mask already is
+    returned as it is."""
+    if any(l.masks for l in rig.layers):
+        return rig, []
+    inner = [i for i, l in enumerate(rig.layers) if l.cls == "mouth/inner"]
+    if len(inner) < 2:
+        return rig, []
+    layers = list(rig.layers)
+    base = max(inner, key=lambda i: float(layers[i].texture[..., 3].sum()))
+    notes = []
+    for i in inner:
+        if i == base:
+            continue
+        lost = lost_fraction(layers[i], [layers[base]])
+        if lost > MAX_LOST:
+            notes.append(f"layer {layers[i].name!r}: {lost:.0%} of it lies outside the mouth's interior, left unclipped")
+            continue
+        layers[i] = dataclasses.replace(layers[i], masks=(layers[base].id,))
+    return dataclasses.replace(rig, layers=layers), notes
+
+
+def with_made_masks(rig: Rig) -> tuple[Rig, list[str]]:
+    """``with_eye_masks`` and ``with_mouth_masks`` on a rig that brought no masks of its
+    own; the notes of both."""
+    if any(l.masks for l in rig.layers):
+        return rig, []
+    eyes, notes = with_eye_masks(rig)
+    mouth, mouth_notes = with_mouth_masks(rig)  # disjoint layers: eye classes, mouth/inner
+    layers = [e if e.masks else m for e, m in zip(eyes.layers, mouth.layers)]
+    return dataclasses.replace(rig, layers=layers), notes + mouth_notes

@@ -18,6 +18,7 @@ from bunraku.animate.appearance import FeatureCache, get_encoder
 from bunraku.animate.checkpoint import Checkpoint
 from bunraku.animate.closure import EYE_PARAMS, with_eye_closure
 from bunraku.animate.data import MODEL_INPUTS, Character, character_from_rig, collate, make_sample
+from bunraku.animate.follow import face_follow
 from bunraku.animate.model import KeyposeTransformer, displacement
 from bunraku.rig.model import Parameter, Rig, Track
 from bunraku.rig.parameters import STANDARD, canonical_id
@@ -92,6 +93,7 @@ def animate_rig(
     cache: FeatureCache | None = None,
     timings: dict | None = None,
     eye_closure: bool = False,
+    follow_face: bool = False,
 ) -> Rig:
     """A copy of ``rig`` whose tracks for the checkpoint's parameters are predicted.
 
@@ -100,7 +102,8 @@ def animate_rig(
     (only meaningful when the meshes are the input's own). ``timings``, if given,
     receives the seconds spent in "features" and "forwards". ``eye_closure``: each blink
     parameter's shut key (0 or below) moves the eye's white, iris and lash layers by
-    ``bunraku.animate.closure`` instead of the model."""
+    ``bunraku.animate.closure`` instead of the model. ``follow_face``: on the head turns
+    the features drawn on the face move with the face skin (``bunraku.animate.follow``)."""
     t0 = time.perf_counter()
     if ckpt.model.cfg.appearance:
         cache = cache or FeatureCache(get_encoder(ckpt.encoder))
@@ -119,6 +122,10 @@ def animate_rig(
     if eye_closure:
         preds = [with_eye_closure(character.vertices, character.starts, character.cls, pid, off)
                  if k <= 0.0 else off for (pid, k), off in zip(where, preds)]
+    if follow_face:
+        tris = [l.mesh.triangles for l in rig.layers]
+        preds = [face_follow(character.vertices, character.starts, character.cls, tris, pid, off)
+                 for (pid, _), off in zip(where, preds)]
     t2 = time.perf_counter()
     if timings is not None:
         timings["features"] = t1 - t0

@@ -38,8 +38,9 @@ def default_decomposer() -> Decomposer:
 def decompose_image(path_or_array: str | Path | np.ndarray,
                     decomposer: Decomposer | None = None) -> LayerStack:
     """Read and check the image (``image.read_image`` / ``image.as_rgba``: one-line
-    ``UserError`` for bad input), run ``decomposer`` (default: ``default_decomposer()``)
-    and return its stack with the reader's notes first and ``source`` set."""
+    ``UserError`` for bad input), run ``decomposer`` (default: ``default_decomposer()``),
+    rebuild its eyes from their pixels (``bunraku.decompose.eyes``) and return its stack
+    with the reader's notes first and ``source`` set."""
     if isinstance(path_or_array, np.ndarray):
         image, notes, source = as_rgba(path_or_array), [], "array"
     else:
@@ -52,6 +53,10 @@ def decompose_image(path_or_array: str | Path | np.ndarray,
         # Decomposers see only pixels and say "image: ..."; name the file instead.
         msg = str(e)
         raise UserError(f"{source}:{msg[6:]}" if msg.startswith("image:") else msg) from None
-    stack.notes = notes + stack.notes
+    from bunraku.decompose.eyes import assemble_eyes
+
+    stack, eye_notes = assemble_eyes(stack)
+    stack.notes = notes + stack.notes + eye_notes
     stack.source = f"{source} ({d.name})"
+    stack.decomposed = True
     return stack

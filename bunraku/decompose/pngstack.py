@@ -164,7 +164,7 @@ def _load_manifest(folder: Path) -> LayerStack:
     if not layers:
         raise UserError(f"{path}: lists no layers")
     return LayerStack(width, height, layers, source=str(doc.get("source", folder)),
-                      notes=[str(n) for n in doc.get("notes", [])])
+                      notes=[str(n) for n in doc.get("notes", [])], decomposed=doc.get("decomposed") is True)
 
 
 def write_stack(stack: LayerStack, out_dir: str | Path, force: bool = False) -> Path:
@@ -188,6 +188,8 @@ def write_stack(stack: LayerStack, out_dir: str | Path, force: bool = False) -> 
     doc = {"format": FORMAT, "version": VERSION, "width": stack.width,
            "height": stack.height, "source": stack.source, "notes": stack.notes,
            "layers": entries}
+    if stack.decomposed:  # written only when set: older stacks stay byte-identical
+        doc["decomposed"] = True
     files[MANIFEST] = (json.dumps(doc, ensure_ascii=False, indent=1) + "\n").encode("utf-8")
     write_tree(files, out, overwrite=force, kind="stack")
     return out

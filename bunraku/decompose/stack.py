@@ -30,10 +30,12 @@ class StackLayer:
 class LayerStack:
     """Layers back to front on a ``width`` x ``height`` canvas; ``source`` says where
     they came from (a file path, a decomposer name); ``notes`` are warnings for the user
-    (e.g. unsupported blend modes that were flattened)."""
+    (e.g. unsupported blend modes that were flattened); ``decomposed``: the layers were
+    cut from a flat image by a decomposer, not drawn apart by an artist."""
 
     width: int
     height: int
     layers: list[StackLayer]
     source: str = ""
     notes: list[str] = field(default_factory=list)
+    decomposed: bool = False
