@@ -19,7 +19,7 @@ bundle under the models folder is, one model at a time (``bench_model``):
    meshes (the model beside the constant-direction and class-mean baselines built from
    the checkpoint's own motion prior, and the FFD 3 x 3 oracle; the model also with the
    layers' names ignored, classes from pixels), the artist's pixel change reproduced per
-   key, loops against the artist's, holes.
+   key, loops against the artist's, holes, blink closure and mouth opening.
 
 Each model's result and pictures are cached under ``REPORT_DIR/cache/KEY`` (KEY: the
 hash of the model's files, the Stage 1 / Stage 2 / recogniser weights, the options and
@@ -46,7 +46,7 @@ from bunraku.errors import OutputExistsError, UserError
 from bunraku.fsio import atomic_dir
 
 #: Bumped whenever what a cached result holds, or how it is computed, changes.
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 #: Stage 1 choices (``--stage1``); the diffusion decomposer is another issue's.
 STAGE1_CHOICES = ("learned", "single")
 #: Longest side (px) of the rig canvas a model is imported at (the illustration is drawn
@@ -303,7 +303,7 @@ def bench_model(m: ModelInput, opts: Options, dest: Path) -> dict:
     made, character_only, notes = {}, {}, []
     for name, st in sources.items():
         base, static, stack_notes = rig_from_stack(st)
-        prepared = Prepared(base, static, list(stack_notes))
+        prepared = Prepared(base, static, list(stack_notes), stage1=st.decomposed)
         made[name] = animate(prepared, opts.checkpoint)
         notes += [f"{name}: {n}" for n in prepared.notes]
         # holes are counted on the character: the opaque background layer the gate
@@ -321,6 +321,8 @@ def bench_model(m: ModelInput, opts: Options, dest: Path) -> dict:
     lap("loops")
     holes = R.score_holes(character_only, artist)
     lap("holes")
+    closure = R.score_closure(character_only, artist)
+    lap("blink and mouth")
 
     character = character_from_rig(artist, m.name, res["features"].features([l.texture for l in artist.layers]))
     predictors = _predictors(ckpt)
@@ -346,6 +348,7 @@ def bench_model(m: ModelInput, opts: Options, dest: Path) -> dict:
         "loops": {"params": params, "frames": opts.frames, "methods": loops,
                   "layers": {n: len(r.layers) for n, r in made.items()}},
         "holes": holes,
+        "closure": closure,
         "notes": notes,
         "images": images,
         "illustration": [int(image.shape[1]), int(image.shape[0])],

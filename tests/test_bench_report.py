@@ -172,7 +172,13 @@ def test_the_command_scores_every_readable_model(first_run, models):
         assert 10.0 < ex[f"loops {m}: anim_psnr"] < 60.0, m
     for m in ("learned Stage 1 + Stage 2", "true layers + Stage 2"):
         assert 0.0 <= ex[f"holes {m}: hole"] <= 1.0 and 0.0 <= ex[f"holes {m}: tear"] <= 1.0
+    # blink and mouth: the hand-made irises hide under the lids but for a sliver, and the
+    # flat rig's rebuilt eyes shut
+    assert ex["closure artist: iris_shut"] < 0.25
+    assert ex["closure learned Stage 1 + Stage 2: iris_shut"] <= 0.05
+    assert ex["closure learned Stage 1 + Stage 2: mouth_ratio"] > 0.0
     s = doc["summary"]
+    assert s["closure"]["artist"]["eyes"] >= 2
     assert s["characters"] == len(names)
     assert set(s["stage1"]["all"]) == {"learned", "single layer"} and "under 10" in s["stage1"]["bins"]
     assert s["stage2"]["model"]["characters"] == len(names) and s["stage2"]["model"]["per_param"]

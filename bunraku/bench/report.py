@@ -26,13 +26,12 @@ from bunraku.fsio import atomic_dir, write_file
 REPORT_FILES = ("report.html", "results.json", "results.csv", "timings.json")
 IMAGES = "images"
 #: Which picture the failure gallery shows for a metric's section (by the column's prefix).
-GALLERY_PICTURE = {"stage1": "strip", "stage2": "sheet", "pixels": "sheet", "loops": "loop", "holes": "loop"}
+GALLERY_PICTURE = {"stage1": "strip", "stage2": "sheet", "pixels": "sheet", "loops": "loop", "holes": "loop", "closure": "loop"}
 #: What the report does not measure (said on the page, in ``--help`` and docs/bench.md).
 NOT_MEASURED = (
     "Stage 1 by the diffusion decomposer (--stage1 diffusion is another issue's)",
     "Stage 2's vertex metrics on Stage 1 stacks: a made layer has no artist displacement to "
     "compare with (its loops, holes and PSNR are measured instead)",
-    "blink closure (visible iris) and the mouth opening ratio",
     "LPIPS (no offline AlexNet trunk, docs/stack.md)",
     "the animated SSIM of the loops (85 ms a frame: it would double the cost; "
     "benchmarks/bench_stage1_loop.py reports it)",
@@ -198,6 +197,14 @@ def _viewer_section(doc: dict) -> str:
             for k, v in s.get("holes", {}).items()]
     out.append("<h3>Holes (means over characters)</h3>")
     out.append(_table(["method", "characters", "hole fraction", "tear fraction"], rows))
+    rows = [[_e(k), _num(v["eyes"]), _num(v["iris_shut_median"]), _num(v["mouths"]),
+             _num(v["mouth_ratio_median"]) if k != "artist" else "1 (the reference)"]
+            for k, v in s.get("closure", {}).items()]
+    out.append("<h3>Blink and mouth (medians)</h3><p class=note>Iris left visible when shut: the pixels the "
+               "iris layers change at EyeOpen = 0 over those at rest (the artist's rig ≈ 0). Mouth opening: "
+               "the pixels MouthOpenY's maximum changes around the artist's mouth, ours over the artist's "
+               "(bunraku.bench.closure).</p>")
+    out.append(_table(["rig", "eyes", "iris left visible when shut", "mouths", "mouth opening ratio"], rows))
     return "".join(out)
 
 
@@ -227,7 +234,7 @@ def _gallery(doc: dict, pictures: dict, metrics: list[tuple[str, str, bool]], co
 
 #: Sections of a character's row (``"SECTION METHOD: FIELD"`` columns) and their titles.
 SECTIONS = {"stage1": "Stage 1", "stage2": "Stage 2 on artist layers", "pixels": "pixel change reproduced",
-            "loops": "loops", "holes": "holes"}
+            "loops": "loops", "holes": "holes", "closure": "blink and mouth"}
 
 
 def _grouped(row: dict) -> str:

@@ -18,7 +18,8 @@ own, never re-implemented:
   min -> rest of each loop parameter, ``frames`` frames each) at ``SIZE`` px over white,
   scored frame by frame (``loop_frames``, ``frame_scores``; the end-to-end benchmark
   ``benchmarks/bench_stage1_loop.py`` uses the same two functions);
-- holes: ``bunraku.bench.holes.rig_holes``.
+- holes: ``bunraku.bench.holes.rig_holes``;
+- blink closure and mouth opening: ``bunraku.bench.closure``.
 """
 
 from __future__ import annotations
@@ -238,6 +239,27 @@ def score_holes(made: dict, artist) -> dict:
     return out
 
 
+def score_closure(made: dict, artist) -> dict:
+    """{"artist": its own ``bunraku.bench.closure.shut_iris``, method: {"iris_shut": the
+    made rig's, "mouth_ratio": ``mouth_opening_ratio`` against the artist's (None when
+    the frames differ in shape)}}."""
+    from bunraku.bench.closure import mouth_opening_ratio, shut_iris
+
+    out: dict = {"artist": {"iris_shut": shut_iris(artist), "mouth_ratio": 1.0}}
+    for name, rig in made.items():
+        try:
+            ratio = mouth_opening_ratio(rig, artist)
+        except ValueError:
+            ratio = None
+        out[name] = {"iris_shut": shut_iris(rig), "mouth_ratio": ratio}
+    return out
+
+
+def _mean_of(values) -> float | None:
+    xs = [v for v in values if _finite(v)]
+    return float(np.mean(xs)) if xs else None
+
+
 # --- over many characters ------------------------------------------------------------
 
 
@@ -277,6 +299,10 @@ def per_character(result: dict) -> dict:
     for method, h in result["holes"].items():
         row[f"holes {method}: hole"] = h.get("hole")
         row[f"holes {method}: tear"] = h.get("tear")
+    for method, c in result.get("closure", {}).items():
+        row[f"closure {method}: iris_shut"] = _mean_of(c["iris_shut"].values())
+        if method != "artist":
+            row[f"closure {method}: mouth_ratio"] = c["mouth_ratio"]
     return row
 
 
@@ -336,6 +362,16 @@ def summarise_results(results: list[dict]) -> dict:
                         "hole_mean": float(np.mean([v["hole"] for v in vals])),
                         "tear_mean": float(np.mean([v["tear"] for v in vals]))}
     out["holes"] = holes
+
+    closure = {}
+    for m in dict.fromkeys(m for r in results for m in r.get("closure", {})):
+        eyes = [v for r in results for v in r.get("closure", {}).get(m, {}).get("iris_shut", {}).values()
+                if _finite(v)]
+        mouths = [r["closure"][m]["mouth_ratio"] for r in results
+                  if m in r.get("closure", {}) and _finite(r["closure"][m]["mouth_ratio"])]
+        closure[m] = {"eyes": len(eyes), "iris_shut_median": float(np.median(eyes)) if eyes else None,
+                      "mouths": len(mouths), "mouth_ratio_median": float(np.median(mouths)) if mouths else None}
+    out["closure"] = closure
     return out
 
 
@@ -349,5 +385,6 @@ def gallery_metrics(stage1: str, model: str, made: str) -> list[tuple[str, str, 
         (f"pixels {model}: score", "artist's pixel change reproduced", True),
         (f"loops {made}: anim_psnr", f"animated PSNR, {made}", True),
         (f"holes {made}: hole", f"hole fraction, {made}", False),
+        (f"closure {made}: iris_shut", f"iris left visible when shut, {made}", False),
     ]
 
