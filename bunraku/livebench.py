@@ -17,7 +17,7 @@ bundle under the models folder is, one model at a time (``bench_model``):
    layers;
 5. scored (``bunraku.bench.run``): Stage 1 metrics, Stage 2 on the artist's layers and
    meshes (the model beside the constant-direction and class-mean baselines built from
-   the checkpoint's own motion prior, and the FFD 3 x 3 oracle; the model also with the
+   the checkpoint's own motion prior, and the rigid and FFD 2 x 2 / 3 x 3 oracles; the model also with the
    layers' names ignored, classes from pixels), the artist's pixel change reproduced per
    key, loops against the artist's, holes, blink closure and mouth opening.
 
@@ -46,7 +46,7 @@ from bunraku.errors import OutputExistsError, UserError
 from bunraku.fsio import atomic_dir
 
 #: Bumped whenever what a cached result holds, or how it is computed, changes.
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 #: Stage 1 choices (``--stage1``); the diffusion decomposer is another issue's.
 STAGE1_CHOICES = ("learned", "single")
 #: Longest side (px) of the rig canvas a model is imported at (the illustration is drawn
@@ -242,7 +242,8 @@ def read_artist(m: ModelInput, max_size: int = IMPORT_SIZE):
 
 def _predictors(ckpt) -> dict:
     """Stage 2 on the artist's layers: the model, the baselines its motion prior gives
-    (none for a checkpoint without one) and the FFD 3 x 3 oracle, all on its vocabulary."""
+    (none for a checkpoint without one) and three oracles (rigid translation per layer,
+    FFD 2 x 2 and 3 x 3 lattices), all on its vocabulary."""
     from bunraku.bench.stage2 import ModelPredictor
     from bunraku.train import baselines as B
 
@@ -254,9 +255,12 @@ def _predictors(ckpt) -> dict:
             b.prior = prior
             b.vocab = list(ckpt.vocab)
             out[name] = b
-    oracle = B.FFDOracle(3)
-    oracle.vocab = list(ckpt.vocab)
-    out["oracle: FFD 3x3"] = oracle
+    # the oracles read the artist's own field: ceilings of what a field of that form can
+    # reproduce, not methods (the pixel score's targets are stated against the rigid one)
+    for name, oracle in (("oracle: rigid per layer", B.TranslationOracle()), ("oracle: FFD 2x2", B.FFDOracle(2)),
+                         ("oracle: FFD 3x3", B.FFDOracle(3))):
+        oracle.vocab = list(ckpt.vocab)
+        out[name] = oracle
     return out
 
 

@@ -12,8 +12,10 @@ more than ``CHANGE_GATE`` 8-bit levels:
   1. None where the iris layers change fewer than ``MIN_PX`` pixels at rest.
 - **mouth opening ratio**: at ParamMouthOpenY's maximum, the pixels that change from
   rest inside the mouth region (the artist's mouth-class layers' rest boxes, grown by
-  half their size), ours over the artist's: 1 opens the mouth over as much of the face
-  as the artist does, 0 not at all. None without a mouth parameter or mouth layers.
+  half their size), ours over the artist's: 1 changes as much of the mouth's
+  surroundings as the artist does, 0 nothing; above 1 is as often motion spread over
+  the face (a chin and cheeks that move where the artist's stay) as a wider mouth. None
+  without a mouth parameter or mouth layers.
 """
 
 from __future__ import annotations

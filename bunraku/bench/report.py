@@ -155,7 +155,7 @@ def _stage2_section(doc: dict) -> str:
     out = ["<h2 id=stage2>Stage 2 on the artist's layers</h2><p class=note>The artist's layers and meshes "
            "through the checkpoint; direction cosine on the vertices the artist moves, per (layer, parameter, "
            "key), then per character (bunraku.bench.stage2). Baselines from the checkpoint's own motion prior; "
-           "the FFD 3×3 oracle fits the artist's own field (an expressiveness ceiling, not a method). "
+           "the oracles (rigid translation per layer, FFD 2×2 and 3×3 lattices) fit the artist's own field (expressiveness ceilings, not methods). "
            "“names ignored”: the layers' classes from their pixels, not their names.</p>"]
     rows = [[_e(k), _num(v["characters"]), _num(v["cos_mean"]), _num(v["cos_median"]),
              f'{v["usable"]}/{v["characters"]}', _num(v["mag_median"]), _num(v["cos_area_mean"]),

@@ -17,7 +17,7 @@ against the artist's own rig: Stage 1 (penalised alpha IoU, order accuracy, Cov-
 the paper's 10-20 / 20-35 / 35+ layer-count bins, the one-layer answer beside it);
 Stage 2 on the artist's layers (direction cosine mean / median / share >= 0.80,
 magnitude ratio, area-weighted cosine, per parameter; the constant-direction and
-class-mean baselines and the FFD 3x3 oracle beside the model; with the layers' names and
+class-mean baselines and the rigid and FFD 2x2 / 3x3 oracles beside the model; with the layers' names and
 with classes from pixels); what a viewer sees (the artist's pixel change reproduced per
 key, animated PSNR and rest PSNR / SSIM of loops against the artist's for the learned stack, the
 single layer and the true layers, hole and tear fractions, the iris left visible when
