@@ -34,7 +34,9 @@ that no palette is assumed (CIE Lab, OpenCV's 8-bit scale):
 A side is rebuilt only when an iris (``MIN_SHARE`` of the eye) and a white (as much,
 and ``WHITE_PER_IRIS`` of the iris) lying on both sides of the iris are found;
 otherwise it is left as the segmenter drew it and a note says why. The illustration is
-unchanged at rest. Frames: canvas pixels.
+unchanged at rest. Frames: boxes in canvas pixels; every mask is in the frame of the
+work box (the eye layers' boxes grown by ``WORK_MARGIN``), so the cost follows the eyes'
+size, not the canvas's.
 """
 
 from __future__ import annotations
@@ -116,7 +118,7 @@ def _largest(mask: np.ndarray) -> np.ndarray:
 
 
 def _classify(image: np.ndarray, eye: np.ndarray, skin_lab: np.ndarray | None, hairlike: np.ndarray):
-    """((white, iris, lash, brow, skin, hair) canvas masks of one eye region, ""), or
+    """((white, iris, lash, brow, skin, hair) masks of one eye region, ""), or
     (None, the reason it has none). ``hairlike``: the region's pixels of the hair's
     colours."""
     lab = np.zeros(eye.shape + (3,))
@@ -204,7 +206,7 @@ def _hair_colours(image: np.ndarray, hair: np.ndarray) -> np.ndarray:
 
 
 def _like(image: np.ndarray, where: np.ndarray, colours: np.ndarray) -> np.ndarray:
-    """Canvas mask: pixels of ``where`` within ``HAIR_DELTA`` (Lab) of one of ``colours``."""
+    """Mask: pixels of ``where`` within ``HAIR_DELTA`` (Lab) of one of ``colours``."""
     out = np.zeros(where.shape, bool)
     if len(colours) and where.any():
         from scipy.spatial import cKDTree
