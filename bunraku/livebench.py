@@ -46,7 +46,7 @@ from bunraku.errors import OutputExistsError, UserError
 from bunraku.fsio import atomic_dir
 
 #: Bumped whenever what a cached result holds, or how it is computed, changes.
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 #: Stage 1 choices (``--stage1``); the diffusion decomposer is another issue's.
 STAGE1_CHOICES = ("learned", "single")
 #: Longest side (px) of the rig canvas a model is imported at (the illustration is drawn
@@ -327,6 +327,8 @@ def bench_model(m: ModelInput, opts: Options, dest: Path) -> dict:
     lap("holes")
     closure = R.score_closure(character_only, artist)
     lap("blink and mouth")
+    made_triples = R.score_made(made, artist, m.name, list(ckpt.vocab))
+    lap("stage 2 on the made rigs")
 
     character = character_from_rig(artist, m.name, res["features"].features([l.texture for l in artist.layers]))
     predictors = _predictors(ckpt)
@@ -348,6 +350,7 @@ def bench_model(m: ModelInput, opts: Options, dest: Path) -> dict:
                    "unmapped_parameters": [p for p in data_params if p not in ckpt.vocab]},
         "stage1": {"m": len(gt.layers), "bin": R.layer_bin(len(gt.layers)), "methods": stage1},
         "stage2": {"triples": triples},
+        "made": made_triples,
         "pixels": {"keys": keys},
         "loops": {"params": params, "frames": opts.frames, "methods": loops,
                   "layers": {n: len(r.layers) for n, r in made.items()}},

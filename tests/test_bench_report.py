@@ -177,8 +177,13 @@ def test_the_command_scores_every_readable_model(first_run, models):
     assert ex["closure artist: iris_shut"] < 0.25
     assert ex["closure learned Stage 1 + Stage 2: iris_shut"] <= 0.05
     assert ex["closure learned Stage 1 + Stage 2: mouth_ratio"] > 0.0
+    # Stage 2 on the made rigs: the true layers' rig points the artist's way
+    for m in ("learned Stage 1 + Stage 2", "single layer + Stage 2", "true layers + Stage 2"):
+        assert -1.0 <= ex[f"made {m}: cos"] <= 1.0, m
+    assert ex["made true layers + Stage 2: cos"] > 0.5
     s = doc["summary"]
     assert s["closure"]["artist"]["eyes"] >= 2
+    assert set(s["made"]) == {"learned Stage 1 + Stage 2", "single layer + Stage 2", "true layers + Stage 2"}
     assert s["characters"] == len(names)
     assert set(s["stage1"]["all"]) == {"learned", "single layer"} and "under 10" in s["stage1"]["bins"]
     assert s["stage2"]["model"]["characters"] == len(names) and s["stage2"]["model"]["per_param"]

@@ -21,17 +21,16 @@ from collections.abc import Callable
 from pathlib import Path
 
 from bunraku.fsio import atomic_dir, write_file
+from bunraku.rig.parameters import VOCAB_8
 
 #: The report folder's files besides ``IMAGES`` and the cache.
 REPORT_FILES = ("report.html", "results.json", "results.csv", "timings.json")
 IMAGES = "images"
 #: Which picture the failure gallery shows for a metric's section (by the column's prefix).
-GALLERY_PICTURE = {"stage1": "strip", "stage2": "sheet", "pixels": "sheet", "loops": "loop", "holes": "loop", "closure": "loop"}
+GALLERY_PICTURE = {"stage1": "strip", "stage2": "sheet", "pixels": "sheet", "loops": "loop", "holes": "loop", "closure": "loop", "made": "loop"}
 #: What the report does not measure (said on the page, in ``--help`` and docs/bench.md).
 NOT_MEASURED = (
     "Stage 1 by the diffusion decomposer (--stage1 diffusion is another issue's)",
-    "Stage 2's vertex metrics on Stage 1 stacks: a made layer has no artist displacement to "
-    "compare with (its loops, holes and PSNR are measured instead)",
     "LPIPS (no offline AlexNet trunk, docs/stack.md)",
     "the animated SSIM of the loops (85 ms a frame: it would double the cost; "
     "benchmarks/bench_stage1_loop.py reports it)",
@@ -162,6 +161,18 @@ def _stage2_section(doc: dict) -> str:
              _num(v["cos_area_median"])] for k, v in s2.items()]
     out.append(_table(["method", "characters", "cosine mean", "median", "≥ 0.80", "magnitude ratio",
                        "area-cos mean", "area-cos median"], rows))
+    made = (doc.get("summary") or {}).get("made", {})
+    if made:
+        out.append("<h3>On the made rigs</h3><p class=note>Each made rig's own keyposes (what bunraku rig "
+                   "wrote) against the artist's field carried to its vertices: every vertex takes the "
+                   "displacement of the artist's drawable under the nearest pixel its layer shows at rest "
+                   "(bunraku.bench.carried).</p>")
+        rows = [[_e(k), _num(v["characters"]), _num(v["cos_mean"]), _num(v["cos_median"]),
+                 f'{v["usable"]}/{v["characters"]}', _num(v["mag_median"])]
+                + [_num(v["per_param"].get(p, {}).get("cos")) for p in VOCAB_8]
+                for k, v in made.items()]
+        out.append(_table(["made rig", "characters", "cosine mean", "median", "≥ 0.80", "magnitude ratio",
+                           *VOCAB_8], rows))
     model = s2.get("model")
     if model:
         others = [k for k in s2 if k != "model"]
@@ -233,7 +244,7 @@ def _gallery(doc: dict, pictures: dict, metrics: list[tuple[str, str, bool]], co
 
 
 #: Sections of a character's row (``"SECTION METHOD: FIELD"`` columns) and their titles.
-SECTIONS = {"stage1": "Stage 1", "stage2": "Stage 2 on artist layers", "pixels": "pixel change reproduced",
+SECTIONS = {"stage1": "Stage 1", "stage2": "Stage 2 on artist layers", "made": "Stage 2 on the made rigs", "pixels": "pixel change reproduced",
             "loops": "loops", "holes": "holes", "closure": "blink and mouth"}
 
 

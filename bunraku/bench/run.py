@@ -19,7 +19,9 @@ own, never re-implemented:
   scored frame by frame (``loop_frames``, ``frame_scores``; the end-to-end benchmark
   ``benchmarks/bench_stage1_loop.py`` uses the same two functions);
 - holes: ``bunraku.bench.holes.rig_holes``;
-- blink closure and mouth opening: ``bunraku.bench.closure``.
+- blink closure and mouth opening: ``bunraku.bench.closure``;
+- Stage 2 on the made rigs, against the artist's field carried to their vertices:
+  ``bunraku.bench.carried``.
 """
 
 from __future__ import annotations
@@ -210,6 +212,23 @@ def score_stage2(character, predictors: dict) -> dict[str, list[list]]:
                    for t in evaluate(p, [character])] for name, p in predictors.items()}
 
 
+def score_made(made: dict, artist, name: str, params: list[str] | None = None) -> dict[str, list[list]]:
+    """{method: triples as rows of ``TRIPLE_FIELDS``} of each made rig's own keyposes
+    against the artist's field carried over to its vertices (``bunraku.bench.carried``);
+    a rig whose canvas has another aspect gets no rows."""
+    from bunraku.bench.carried import OwnKeys, carried_character
+
+    out = {}
+    for method, rig in made.items():
+        try:
+            c = carried_character(artist, rig, name, params)
+        except ValueError:
+            out[method] = []
+            continue
+        out.update(score_stage2(c, {method: OwnKeys(rig)}))
+    return out
+
+
 def score_pixels(character, rig, predictors: dict, sheet_method: str) -> tuple[dict[str, list[list]], np.ndarray | None]:
     """{method: scored keys as rows of ``KEY_FIELDS``} (``bunraku.bench.pixels``) of each
     predictor on the character's rig, and the contact sheet of ``sheet_method``'s keys
@@ -288,6 +307,11 @@ def per_character(result: dict) -> dict:
         s = summarise(triples)["per_character"].get(name) if triples else None
         for f in ("cos", "cos_area", "mag"):
             row[f"stage2 {method}: {f}"] = None if s is None else s[f]
+    for method, rows in result.get("made", {}).items():
+        triples = [Triple(name, *r) for r in rows]
+        s = summarise(triples)["per_character"].get(name) if triples else None
+        for f in ("cos", "mag"):
+            row[f"made {method}: {f}"] = None if s is None else s[f]
     for method, rows in result["pixels"]["keys"].items():
         keys = [PixelKey(name, *r) for r in rows]
         s = summarise_pixels(keys)["per_character"].get(name) if keys else None
@@ -336,6 +360,14 @@ def summarise_results(results: list[dict]) -> dict:
             s2[m] = summarise(triples)
             del s2[m]["per_character"]
     out["stage2"] = s2
+
+    made = {}
+    for m in dict.fromkeys(m for r in results for m in r.get("made", {})):
+        triples = [Triple(r["name"], *t) for r in results for t in r.get("made", {}).get(m, [])]
+        if triples:
+            made[m] = summarise(triples)
+            del made[m]["per_character"]
+    out["made"] = made
 
     px = {}
     for m in dict.fromkeys(m for r in results for m in r["pixels"]["keys"]):
@@ -386,5 +418,6 @@ def gallery_metrics(stage1: str, model: str, made: str) -> list[tuple[str, str, 
         (f"loops {made}: anim_psnr", f"animated PSNR, {made}", True),
         (f"holes {made}: hole", f"hole fraction, {made}", False),
         (f"closure {made}: iris_shut", f"iris left visible when shut, {made}", False),
+        (f"made {made}: cos", f"Stage 2 on the made rig ({made}): direction cosine", True),
     ]
 

@@ -18,16 +18,16 @@ the paper's 10-20 / 20-35 / 35+ layer-count bins, the one-layer answer beside it
 Stage 2 on the artist's layers (direction cosine mean / median / share >= 0.80,
 magnitude ratio, area-weighted cosine, per parameter; the constant-direction and
 class-mean baselines and the rigid and FFD 2x2 / 3x3 oracles beside the model; with the layers' names and
-with classes from pixels); what a viewer sees (the artist's pixel change reproduced per
+with classes from pixels); Stage 2 on the made rigs (their own keyposes against the
+artist's field carried to their vertices); what a viewer sees (the artist's pixel change reproduced per
 key, animated PSNR and rest PSNR / SSIM of loops against the artist's for the learned stack, the
 single layer and the true layers, hole and tear fractions, the iris left visible when
 the eyes shut and the mouth opening ratio). Writes REPORT_DIR/report.html
 (opens from disk; pictures in REPORT_DIR/images), results.json (deterministic),
 results.csv and timings.json. Each model's result is cached in REPORT_DIR/cache: a run
 that is stopped resumes, and a second run redoes nothing. A model that cannot be read
-is one line and a row of the report. Not measured: the diffusion decomposer, Stage 2's
-vertex metrics on Stage 1 stacks (their layers have no artist motion), LPIPS, the
-animated SSIM. Exit status 0 when at least one model was scored, 1
+is one line and a row of the report. Not measured: the diffusion decomposer, LPIPS,
+the animated SSIM. Exit status 0 when at least one model was scored, 1
 when none was, 2 for a bad argument (MODELS_DIR missing or holding no model)."""
 
 
