@@ -22,7 +22,8 @@ from bunraku.example import example_bundle_path
 from bunraku.livebench import check_report_dir, find_inputs, foreign_report_files, model_hash
 
 REPO = Path(__file__).resolve().parents[1]
-SIMPLE = REPO.parent / "shared" / "data" / "live2d-samples" / "cubism3" / "simple"
+SAMPLES = REPO.parent / "shared" / "data" / "live2d-samples" / "cubism3"
+SIMPLE, MARK = SAMPLES / "simple", SAMPLES / "Mark"
 
 
 def bench(*args: str) -> subprocess.CompletedProcess:
@@ -128,12 +129,13 @@ def test_help_says_what_is_not_there():
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory) -> Path:
-    """The example bundle, the smallest Cubism 3 sample (when ../shared is there) and a
-    model whose json is cut short."""
+    """The example bundle, the two smallest Cubism 3 samples (when ../shared is there)
+    and a model whose json is cut short."""
     root = tmp_path_factory.mktemp("models")
     shutil.copytree(example_bundle_path(), root / "example.bunraku")
-    if SIMPLE.is_dir():
-        shutil.copytree(SIMPLE, root / "simple")
+    for sample in (SIMPLE, MARK):
+        if sample.is_dir():
+            shutil.copytree(sample, root / sample.name)
     (root / "broken").mkdir()
     (root / "broken" / "broken.model3.json").write_text('{"Version": 3, "FileRef')
     return root
@@ -149,7 +151,8 @@ def first_run(models, tmp_path_factory):
 def test_the_command_scores_every_readable_model(first_run, models):
     rep, r = first_run
     assert r.returncode == 0, r.stderr
-    names = ["example"] + (["c3-simple"] if (models / "simple").is_dir() else [])
+    names = ((["c3-Mark"] if (models / "Mark").is_dir() else []) + ["example"]
+             + (["c3-simple"] if (models / "simple").is_dir() else []))
     doc = json.loads((rep / "results.json").read_text())
     assert [c["name"] for c in doc["characters"]] == names  # in the order of their paths
     # the unreadable model: one line naming it, a row in the report, the others scored
