@@ -123,15 +123,18 @@ def _summary_table(doc: dict) -> str:
     px = s.get("pixels", {})
     rows3 = [[_e(k), _num(v["score_mean"]), _num(v["score_median"]), _num(v["key_psnr"], 2)]
              for k, v in px.items()]
-    loops, holes = s.get("loops", {}), s.get("holes", {})
+    loops, holes, made, closure = s.get("loops", {}), s.get("holes", {}), s.get("made", {}), s.get("closure", {})
     rows4 = [[_e(k), _num(v.get("anim_psnr_median"), 2), _num(v.get("rest_psnr_median"), 2), _num(holes.get(k, {}).get("hole_mean"), 4),
-              _num(holes.get(k, {}).get("tear_mean"), 4)] for k, v in loops.items()]
+              _num(holes.get(k, {}).get("tear_mean"), 4), _num(made.get(k, {}).get("cos_mean")),
+              _num(closure.get(k, {}).get("iris_shut_median")), _num(closure.get(k, {}).get("mouth_ratio_median"))]
+             for k, v in loops.items()]
     return (_table(head_s1, rows)
             + _table(["Stage 2 on artist layers", "cosine mean", "median", "share ≥ 0.80", "magnitude ratio (median)",
                       "area-weighted cosine"], rows2)
             + _table(["artist's pixel change reproduced", "mean", "median", "key PSNR dB"], rows3)
-            + _table(["loops against the artist's rig", "animated PSNR dB (median)", "rest PSNR dB (median)",
-                      "hole fraction (mean)", "tear fraction (mean)"], rows4))
+            + _table(["made rig against the artist's", "animated PSNR dB (median)", "rest PSNR dB (median)",
+                      "hole fraction (mean)", "tear fraction (mean)", "Stage 2 cosine (mean)",
+                      "iris left visible when shut (median)", "mouth opening ratio (median)"], rows4))
 
 
 def _stage1_section(doc: dict) -> str:
