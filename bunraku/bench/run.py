@@ -353,21 +353,19 @@ def summarise_results(results: list[dict]) -> dict:
                 s1["bins"].setdefault(b, {})[m] = aggregate_stage1(sel)
     out["stage1"] = s1
 
-    s2 = {}
-    for m in dict.fromkeys(m for r in results for m in r["stage2"]["triples"]):
-        triples = [Triple(r["name"], *t) for r in results for t in r["stage2"]["triples"].get(m, [])]
-        if triples:
-            s2[m] = summarise(triples)
-            del s2[m]["per_character"]
-    out["stage2"] = s2
+    def by_method(rows_of) -> dict:
+        """{method: Stage 2 summary over every character's triples}, ``rows_of(result)``
+        giving a character's {method: triple rows}."""
+        summaries = {}
+        for m in dict.fromkeys(m for r in results for m in rows_of(r)):
+            triples = [Triple(r["name"], *t) for r in results for t in rows_of(r).get(m, [])]
+            if triples:
+                summaries[m] = summarise(triples)
+                del summaries[m]["per_character"]
+        return summaries
 
-    made = {}
-    for m in dict.fromkeys(m for r in results for m in r.get("made", {})):
-        triples = [Triple(r["name"], *t) for r in results for t in r.get("made", {}).get(m, [])]
-        if triples:
-            made[m] = summarise(triples)
-            del made[m]["per_character"]
-    out["made"] = made
+    out["stage2"] = by_method(lambda r: r["stage2"]["triples"])
+    out["made"] = by_method(lambda r: r.get("made", {}))
 
     px = {}
     for m in dict.fromkeys(m for r in results for m in r["pixels"]["keys"]):
