@@ -48,7 +48,7 @@ import numpy as np
 from scipy import ndimage
 
 from bunraku.decompose.crop import crop_to_alpha, place_on_canvas
-from bunraku.decompose.fill import pull_push
+from bunraku.decompose.fill import fill_hidden
 from bunraku.decompose.stack import LayerStack, StackLayer
 
 __all__ = ["assemble_eyes"]
@@ -217,16 +217,10 @@ def _like(image: np.ndarray, where: np.ndarray, colours: np.ndarray) -> np.ndarr
 
 
 def _rgba(image: np.ndarray, alpha: np.ndarray, known: np.ndarray) -> np.ndarray:
-    """(H, W, 4) uint8: ``image`` where ``known``, pull-push filled on ``alpha & ~known``."""
+    """(H, W, 4) uint8: opaque on ``alpha``, ``image`` where ``known``, pull-push filled
+    on the rest of ``alpha`` (``fill.fill_hidden``)."""
     out = np.zeros(image.shape[:2] + (4,), np.uint8)
-    out[known, :3] = image[known]
-    hidden = alpha & ~known
-    if hidden.any() and known.any():
-        ys, xs = np.nonzero(alpha)
-        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-        filled = pull_push(image[y0:y1, x0:x1].astype(np.float64), known[y0:y1, x0:x1])
-        sub = hidden[y0:y1, x0:x1]
-        out[y0:y1, x0:x1][sub, :3] = np.round(filled[sub]).clip(0, 255).astype(np.uint8)
+    out[..., :3] = fill_hidden(image, known, alpha)
     out[alpha, 3] = 255
     return out
 
@@ -310,10 +304,10 @@ def assemble_eyes(stack: LayerStack) -> tuple[LayerStack, list[str]]:
     taken = np.zeros((h, w), bool)  # face pixels that were the eyes'
     strands = np.zeros((h, w), bool)  # hair the segmenter put in the eyes
     for side, word in (("l", "left"), ("r", "right")):
-        idx = [i for i, l in enumerate(out) if l.cls in (f"eyes/white_{side}", f"eyes/iris_{side}", f"eyes/lash_{side}")]
-        if not idx:
+        mine = [i for i, l in enumerate(layers) if l.cls in (f"eyes/white_{side}", f"eyes/iris_{side}", f"eyes/lash_{side}")]
+        if not mine:
             continue
-        eye = np.isin(owner, [layers.index(out[i]) for i in idx]) & opaque
+        eye = np.isin(owner, mine) & opaque
         if eye.sum() < MIN_EYE_PX:
             continue
         # what the segmenter gave the face around the eye (a white's lower rim, a lash's
@@ -351,6 +345,8 @@ def assemble_eyes(stack: LayerStack) -> tuple[LayerStack, list[str]]:
         white, iris, lash, brow, skin, strand = parts
         ys = np.nonzero(white | iris)[0]
         upper = (np.arange(h) < (ys.min() + ys.max()) / 2.0)[:, None]
+        ids = {id(layers[i]) for i in mine}
+        idx = [k for k, l in enumerate(out) if id(l) in ids]  # where they are in the stack so far
         like = out[idx[-1]]
         # each layer continues a little under the ink in front of it, so that no seam of
         # the one behind shows between soft edges

@@ -53,3 +53,18 @@ def pull_push(values: np.ndarray, known: np.ndarray) -> np.ndarray:
             filled = np.ascontiguousarray(up)
     np.copyto(filled, v, where=(w >= 1.0)[..., None])
     return filled
+
+
+def fill_hidden(colour: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8: ``colour`` ((H, W, 3) uint8) where ``known``, its ``pull_push``
+    fill (from the known pixels inside ``region``'s bounding box) on ``region & ~known``,
+    0 elsewhere: a layer's visible colour continued under what hides it."""
+    out = colour * known[..., None]
+    hidden = region & ~known
+    if hidden.any():
+        rows, cols = np.flatnonzero(region.any(axis=1)), np.flatnonzero(region.any(axis=0))
+        y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        filled = pull_push(colour[y0:y1, x0:x1].astype(np.float64), known[y0:y1, x0:x1])
+        np.clip(np.round(filled, out=filled), 0, 255, out=filled)
+        np.copyto(out[y0:y1, x0:x1], filled, where=hidden[y0:y1, x0:x1, None], casting="unsafe")
+    return out

@@ -39,7 +39,7 @@ from scipy import ndimage
 
 from bunraku.decompose.base import Decomposer
 from bunraku.decompose.crop import crop_to_alpha
-from bunraku.decompose.fill import pull_push
+from bunraku.decompose.fill import fill_hidden
 from bunraku.decompose.gate import gate
 from bunraku.decompose.learned import completion
 from bunraku.decompose.learned.completion import CompletionNet
@@ -242,7 +242,7 @@ class LearnedDecomposer(Decomposer):
             if self.complete:
                 soft = cv2.GaussianBlur(e.astype(np.float64), (0, 0), FEATHER_SIGMA)
                 a = np.where(below[box] & e, a * np.minimum(soft, 1.0), a)
-            rgb = _fill(colour[box], v, e)
+            rgb = fill_hidden(colour[box], v, e)
             cropped = crop_to_alpha(rgba_of(rgb, a), x0 + box[1].start, y0 + box[0].start)
             below[box] |= e
             if cropped is None:
@@ -419,15 +419,3 @@ def hull_mask(mask: np.ndarray) -> np.ndarray:
     for c in contours:
         cv2.fillConvexPoly(out, cv2.convexHull(c), 1)
     return out > 0
-
-
-def _fill(colour: np.ndarray, visible: np.ndarray, ext: np.ndarray) -> np.ndarray:
-    """(H, W, 3) uint8: ``colour`` (uint8) on ``visible``, pull-push filled on ``ext`` only."""
-    out = colour * visible[..., None]
-    hidden = ext & ~visible
-    if hidden.any():
-        (y0, y1), (x0, x1) = _extent(ext)
-        region = pull_push(colour[y0:y1, x0:x1].astype(np.float64), visible[y0:y1, x0:x1])
-        np.clip(np.round(region, out=region), 0, 255, out=region)
-        np.copyto(out[y0:y1, x0:x1], region, where=hidden[y0:y1, x0:x1, None], casting="unsafe")
-    return out
