@@ -3,13 +3,14 @@
 Two figures on frames drawn at ``SIZE`` px (longer side) over white with a rig's own
 textures and meshes, the other parameters at their neutral values
 (``bunraku.animate.data.neutral_values``); a pixel *changes* when one RGB channel moves by
-more than ``CHANGE_GATE`` 8-bit levels:
+more than ``CHANGE_GATE`` 8-bit levels (the size and the gate are the pixel score's,
+``bunraku.bench.pixels``):
 
 - **iris left visible when shut**, per blink parameter (ParamEyeLOpen / ParamEyeROpen):
   the pixels the rig's iris layers of that eye (``eyes/iris_l`` / ``_r``) change, drawn
   against the same frame without them, at the shut key (0) as a fraction of those at
   rest. An artist's rig scores about 0; an eye whose iris stays on the closed lid about
-  1. None where the iris layers change fewer than ``MIN_PX`` pixels at rest.
+  1. None where the iris layers change fewer than ``MIN_CHANGED`` pixels at rest.
 - **mouth opening ratio**: at ParamMouthOpenY's maximum, the pixels that change from
   rest inside the mouth region (the artist's mouth-class layers' rest boxes, grown by
   half their size), ours over the artist's: 1 changes as much of the mouth's
@@ -25,18 +26,18 @@ import dataclasses
 import numpy as np
 
 from bunraku.animate.data import neutral_values
+from bunraku.bench.pixels import CHANGE_GATE, MIN_CHANGED, SIZE
 from bunraku.rig.model import Rig
 from bunraku.rig.parameters import canonical_id
 
-__all__ = ["CHANGE_GATE", "MIN_PX", "SIZE", "mouth_opening_ratio", "shut_iris"]
+__all__ = ["mouth_opening_ratio", "mouth_region", "shut_iris"]
 
-SIZE = 512
-CHANGE_GATE = 2
-MIN_PX = 16
 BLINKS = {"ParamEyeLOpen": "l", "ParamEyeROpen": "r"}
 
 
-def _frame(rig: Rig, values: dict[str, float], size: int, hide: set[str] = frozenset()) -> np.ndarray:
+def _frames(rig: Rig, values_list: list[dict[str, float]], size: int, hide: set[str] = frozenset()) -> list[np.ndarray]:
+    """The rig (its ``hide`` layers at opacity 0) drawn at each of ``values_list`` over
+    white: (H, W, 3) int16 each, one renderer for them all."""
     from bunraku.render import Renderer
 
     if hide:
@@ -44,7 +45,7 @@ def _frame(rig: Rig, values: dict[str, float], size: int, hide: set[str] = froze
                                                for l in rig.layers])
     r = Renderer(rig, size)
     try:
-        return r.render(values, (255, 255, 255))[..., :3].astype(np.int16)
+        return [r.render(v, (255, 255, 255))[..., :3].astype(np.int16) for v in values_list]
     finally:
         r.release()
 
@@ -61,19 +62,18 @@ def shut_iris(rig: Rig, size: int = SIZE) -> dict[str, float | None]:
     """{canonical blink parameter the rig has: the fraction of its iris left visible
     when shut} (module docstring)."""
     neutral = neutral_values(rig)
+    eyes = {cid: (p, side) for cid, side in BLINKS.items() if (p := _param(rig, cid)) is not None}
+    values = [neutral] + [{**neutral, p.id: p.clamp(0.0)} for p, _ in eyes.values()]
+    drawn = _frames(rig, values, size)
     out: dict[str, float | None] = {}
-    for cid, side in BLINKS.items():
-        p = _param(rig, cid)
-        if p is None:
-            continue
+    for k, (cid, (_, side)) in enumerate(eyes.items(), start=1):
         irises = {l.id for l in rig.layers if l.cls == f"eyes/iris_{side}"}
         if not irises:
             out[cid] = None
             continue
-        seen = []
-        for values in (neutral, {**neutral, p.id: p.clamp(0.0)}):
-            seen.append(int(_changed(_frame(rig, values, size), _frame(rig, values, size, irises)).sum()))
-        out[cid] = seen[1] / seen[0] if seen[0] >= MIN_PX else None
+        bare = _frames(rig, [values[0], values[k]], size, irises)
+        seen = [int(_changed(drawn[0], bare[0]).sum()), int(_changed(drawn[k], bare[1]).sum())]
+        out[cid] = seen[1] / seen[0] if seen[0] >= MIN_CHANGED else None
     return out
 
 
@@ -102,14 +102,14 @@ def mouth_opening_ratio(ours: Rig, artist: Rig, size: int = SIZE) -> float | Non
     if pa is None or po is None:
         return None
     na, no = neutral_values(artist), neutral_values(ours)
-    rest_a, key_a = _frame(artist, na, size), _frame(artist, {**na, pa.id: pa.max}, size)
+    rest_a, key_a = _frames(artist, [na, {**na, pa.id: pa.max}], size)
     region = mouth_region(artist, rest_a.shape[:2])
     if region is None:
         return None
-    rest_o, key_o = _frame(ours, no, size), _frame(ours, {**no, po.id: po.max}, size)
+    rest_o, key_o = _frames(ours, [no, {**no, po.id: po.max}], size)
     if rest_o.shape != rest_a.shape:
         raise ValueError(f"frames differ in size: {rest_o.shape} against {rest_a.shape}")
     theirs = int((_changed(rest_a, key_a) & region).sum())
-    if theirs < MIN_PX:
+    if theirs < MIN_CHANGED:
         return None
     return int((_changed(rest_o, key_o) & region).sum()) / theirs
