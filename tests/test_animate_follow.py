@@ -42,9 +42,10 @@ def test_a_rider_takes_the_skin_field_on_head_turns_only():
     a = np.array([[0.02, -0.05], [0.05, 0.01]])
     off = rng.normal(0, 0.02, (len(v), 2)).astype(np.float32)
     off[s[0]:s[1]] = v[s[0]:s[1]] @ a.T + [0.01, 0.0]
-    out = face_follow(v, s, cls, tris, "ParamAngleZ", off)
+    out, blink = face_follow(v, s, cls, tris, [("ParamAngleZ", off), ("ParamEyeLOpen", off)])
     np.testing.assert_allclose(out[s[1]:s[2]], v[s[1]:s[2]] @ a.T + [0.01, 0.0], atol=1e-6)
     np.testing.assert_array_equal(out[s[0]:s[1]], off[s[0]:s[1]])
     np.testing.assert_array_equal(out[s[2]:], off[s[2]:])  # not on the face
-    np.testing.assert_array_equal(face_follow(v, s, cls, tris, "ParamEyeLOpen", off), off)
-    assert out is not off
+    np.testing.assert_array_equal(blink, off)
+    assert out is not off and blink is not off
+    assert face_follow(v, s, cls, tris, []) == []

@@ -66,22 +66,27 @@ def _skin_mesh(vertices, starts, skin, triangles) -> tuple[np.ndarray, np.ndarra
 
 
 def face_follow(vertices: np.ndarray, starts: np.ndarray, cls: list[str], triangles: list[np.ndarray],
-                param: str, offsets: np.ndarray) -> np.ndarray:
-    """``offsets`` (V, 2) frame units (one keypose of ``param``, all layers concatenated
-    at ``starts``) with the face's riders following the skin (module docstring); a copy,
-    unchanged unless ``param`` is a head turn and the face has skin and riders.
-    ``vertices``: (V, 2) rest positions, frame units; ``cls`` per layer subclasses;
-    ``triangles`` per layer (M, 3) indices into its own vertices."""
-    out = np.array(offsets, np.float32, copy=True)
-    if param not in HEAD_TURNS:
+                keyposes: list[tuple[str, np.ndarray]]) -> list[np.ndarray]:
+    """For each ``(param, offsets)`` of ``keyposes`` (offsets (V, 2) frame units, one
+    keypose of ``param``, all layers concatenated at ``starts``): the offsets with the
+    face's riders following the skin (module docstring), a copy, unchanged unless
+    ``param`` is a head turn and the face has skin and riders. The riders are found, and
+    each one located in the skin mesh, once for all the keyposes. ``vertices``: (V, 2)
+    rest positions, frame units; ``cls`` per layer subclasses; ``triangles`` per layer
+    (M, 3) indices into its own vertices."""
+    out = [np.array(off, np.float32, copy=True) for _, off in keyposes]
+    turns = [k for k, (param, _) in enumerate(keyposes) if param in HEAD_TURNS]
+    if not turns:
         return out
     v = np.asarray(vertices, np.float64)
     skin, ride = riders(v, starts, cls, triangles)
     if not ride:
         return out
     sv, st = _skin_mesh(v, starts, skin, triangles)
-    s_off = np.concatenate([out[starts[i]:starts[i + 1]] for i in skin])[None].astype(np.float64)
+    s_off = np.stack([np.concatenate([out[k][starts[i]:starts[i + 1]] for i in skin]) for k in turns])
     for i in ride:
         a, b = starts[i], starts[i + 1]
-        out[a:b] = transfer_displacements(sv, st, s_off, v[a:b])[0].astype(np.float32)
+        carried = transfer_displacements(sv, st, s_off.astype(np.float64), v[a:b]).astype(np.float32)
+        for j, k in enumerate(turns):
+            out[k][a:b] = carried[j]
     return out

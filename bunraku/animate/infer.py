@@ -124,8 +124,8 @@ def animate_rig(
                  if k <= 0.0 else off for (pid, k), off in zip(where, preds)]
     if follow_face:
         tris = [l.mesh.triangles for l in rig.layers]
-        preds = [face_follow(character.vertices, character.starts, character.cls, tris, pid, off)
-                 for (pid, _), off in zip(where, preds)]
+        preds = face_follow(character.vertices, character.starts, character.cls, tris,
+                            [(pid, off) for (pid, _), off in zip(where, preds)])
     t2 = time.perf_counter()
     if timings is not None:
         timings["features"] = t1 - t0
