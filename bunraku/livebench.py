@@ -41,6 +41,7 @@ import shutil
 import time
 from pathlib import Path
 
+from bunraku import threads
 from bunraku.bench.report import IMAGES, REPORT_FILES
 from bunraku.errors import OutputExistsError, UserError
 from bunraku.fsio import atomic_dir
@@ -401,8 +402,7 @@ def _bench_one(job: tuple) -> tuple:
 
 #: The environment of a worker process: every numerical library on one thread (they
 #: read it when they load, so it is set before the workers are started).
-WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-              "OPENCV_FOR_THREADS_NUM": "1", "OMP_WAIT_POLICY": "PASSIVE", "KMP_BLOCKTIME": "0"}
+WORKER_ENV = {**{var: "1" for var in threads.COUNT_VARS}, **threads.WAIT_VARS}
 
 
 @contextlib.contextmanager

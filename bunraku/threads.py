@@ -20,7 +20,9 @@ own default (no policy at all); unset, empty or ``auto``: the policy. A variable
 user has set (``OMP_NUM_THREADS=...``) is kept as it is. The trainers that take
 ``--threads`` set PyTorch's count themselves and keep it.
 
-Imports nothing but ``os`` and ``sys``: ``bunraku --help`` loads no numerical library.
+Imports nothing but ``os``, ``sys`` and ``bunraku.errors``: ``bunraku --help`` loads no
+numerical library. ``COUNT_VARS`` and ``WAIT_VARS`` are also what ``bunraku bench`` pins
+its one-thread workers with.
 """
 
 from __future__ import annotations

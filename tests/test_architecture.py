@@ -32,7 +32,8 @@ ALLOWED: dict[str, set[str]] = {
     "cli": {"rig", "mesh", "render", "cubism", "decompose", "animate", "export", "edit", "viewer",
             "corpus", "bench", "train", "pipeline", "recognize", "livebench", "threads"},
     "demo": {"rig", "render", "example", "pipeline"},
-    "livebench": {"rig", "mesh", "render", "decompose", "animate", "corpus", "bench", "train", "pipeline", "recognize"},
+    "livebench": {"rig", "mesh", "render", "decompose", "animate", "corpus", "bench", "train", "pipeline", "recognize",
+                  "threads"},
     "testing": {"rig"},
     "__main__": {"cli"},
 }
